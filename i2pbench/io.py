@@ -1,0 +1,193 @@
+"""Reading raw RGB-D files and writing outputs atomically.
+
+Every reader raises :class:`FrameError` with a short machine-readable ``reason`` and the offending
+file, so that prepare can skip the frame and count it instead of crashing mid-run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+# Kinect-style depth: 0 and 65535 both mean "no measurement" (PROTOCOL.md section 1).
+DEPTH_INVALID_VALUES = (0, 65535)
+RIGID_TOLERANCE = 1e-2  # |R^T R - I| and |det R - 1| bound; 7-Scenes poses are rigid to ~4e-4
+
+
+class FrameError(Exception):
+    """A raw frame that cannot be used.
+
+    Attributes:
+        reason: one of ``missing_color``, ``missing_depth``, ``missing_pose``, ``unreadable_color``,
+            ``unreadable_depth``, ``bad_pose``, ``empty_depth``, ``wrong_size``.
+        file: the file that caused it.
+    """
+
+    def __init__(self, reason: str, file: str | os.PathLike, detail: str = ""):
+        self.reason = reason
+        self.file = str(file)
+        self.detail = detail
+        super().__init__(f"{reason}: {file}" + (f" ({detail})" if detail else ""))
+
+
+def _read_bytes(path: Path, missing_reason: str) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise FrameError(missing_reason, path) from None
+    except OSError as exc:  # permissions, I/O errors
+        raise FrameError(missing_reason.replace("missing", "unreadable"), path, str(exc)) from None
+
+
+def _check_complete(data: bytes, path: Path, reason: str) -> None:
+    """Reject truncated JPEG/PNG files that OpenCV would still half-decode."""
+    if data[:2] == b"\xff\xd8":  # JPEG: must end with the EOI marker (trailing padding allowed)
+        if b"\xff\xd9" not in data[-64:]:
+            raise FrameError(reason, path, "truncated JPEG (no end-of-image marker)")
+    elif data[:8] == b"\x89PNG\r\n\x1a\n":
+        if b"IEND" not in data[-16:]:
+            raise FrameError(reason, path, "truncated PNG (no IEND chunk)")
+    else:
+        raise FrameError(reason, path, "not a PNG or JPEG file")
+
+
+def read_color(path: str | os.PathLike) -> np.ndarray:
+    """Read a colour image.
+
+    Returns:
+        (H, W, 3) uint8 RGB.
+    """
+    path = Path(path)
+    data = _read_bytes(path, "missing_color")
+    _check_complete(data, path, "unreadable_color")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FrameError("unreadable_color", path, "decoder failed")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_raw(path: str | os.PathLike) -> np.ndarray:
+    """Read a 16-bit depth PNG as stored.
+
+    Returns:
+        (H, W) uint16 depth in the file's units (millimetres for 7-Scenes and RGB-D V2).
+    """
+    path = Path(path)
+    data = _read_bytes(path, "missing_depth")
+    _check_complete(data, path, "unreadable_depth")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FrameError("unreadable_depth", path, "decoder failed")
+    if img.ndim != 2 or img.dtype != np.uint16:
+        raise FrameError("unreadable_depth", path, f"expected single-channel uint16, got {img.dtype} {img.shape}")
+    return img
+
+
+def depth_to_metres(raw: np.ndarray, depth_scale: float = 1000.0, max_depth_m: float = 6.0) -> np.ndarray:
+    """Convert raw depth to metres with invalid pixels set to 0.
+
+    Args:
+        raw: (H, W) uint16 raw depth.
+        depth_scale: raw units per metre (1000 for millimetres).
+        max_depth_m: depths beyond this are invalid (the reference uses 6 m).
+
+    Returns:
+        (H, W) float32 depth in metres, 0 where invalid (0, 65535 or > max_depth_m).
+    """
+    z = raw.astype(np.float32) / np.float32(depth_scale)
+    invalid = (raw == 0) | (raw == 65535) | (z > max_depth_m)
+    z[invalid] = 0.0
+    return z
+
+
+
+
+def parse_matrix_text(text: str) -> np.ndarray:
+    """Parse whitespace/tab separated numbers (CRLF allowed) into a float64 array."""
+    values = [float(tok) for tok in text.replace(",", " ").split()]
+    return np.asarray(values, dtype=np.float64)
+
+
+def check_rigid(t: np.ndarray, source: str | os.PathLike) -> np.ndarray:
+    """Validate a 4x4 rigid transform; raise ``FrameError('bad_pose')`` otherwise."""
+    if t.shape != (4, 4):
+        raise FrameError("bad_pose", source, f"expected 4x4 matrix, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise FrameError("bad_pose", source, "NaN or inf in pose")
+    r = t[:3, :3]
+    if (
+        np.abs(r.T @ r - np.eye(3)).max() > RIGID_TOLERANCE
+        or abs(np.linalg.det(r) - 1.0) > RIGID_TOLERANCE
+        or np.abs(t[3] - [0, 0, 0, 1]).max() > 1e-6
+    ):
+        raise FrameError("bad_pose", source, "not a rigid transform")
+    return t
+
+
+def read_pose(path: str | os.PathLike) -> np.ndarray:
+    """Read a 4x4 camera-to-world pose from text (spaces or tabs, LF or CRLF).
+
+    Returns:
+        (4, 4) float64 ``world_from_cam``.
+    """
+    path = Path(path)
+    data = _read_bytes(path, "missing_pose")
+    try:
+        values = parse_matrix_text(data.decode("utf-8", errors="strict"))
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise FrameError("bad_pose", path, f"cannot parse numbers: {exc}") from None
+    if values.size != 16:
+        raise FrameError("bad_pose", path, f"expected 16 numbers, found {values.size}")
+    return check_rigid(values.reshape(4, 4), path)
+
+
+def read_intrinsics_file(path: str | os.PathLike) -> np.ndarray:
+    """Read ``camera-intrinsics.txt`` (3x3 matrix as text). Returns (3, 3) float64."""
+    path = Path(path)
+    values = parse_matrix_text(path.read_text())
+    if values.size != 9 or not np.all(np.isfinite(values)):
+        raise ValueError(f"{path}: expected a 3x3 intrinsics matrix, found {values.size} numbers")
+    return values.reshape(3, 3)
+
+
+# ---------------------------------------------------------------------------------------------
+# atomic outputs: write to a temporary name in the same folder, then os.replace, so a killed run
+# never leaves a truncated file that looks finished.
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+def atomic_save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
+    import io as _io
+
+    buf = _io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def format_matrix(m: np.ndarray) -> str:
+    """Text form of a matrix, one row per line, full float64 precision (deterministic)."""
+    return "\n".join(" ".join(repr(float(v)) for v in row) for row in np.asarray(m)) + "\n"
