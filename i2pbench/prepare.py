@@ -306,7 +306,10 @@ def prepare(
     out.mkdir(parents=True, exist_ok=True)
     (out / "cache").mkdir(exist_ok=True)
 
-    pool = (ProcessPoolExecutor(workers, mp_context=get_context("fork"), initializer=_init_worker)
+    # spawn, not fork: a forked child inherits OpenCV's / OpenBLAS' thread pools mid-state and can
+    # hang (seen under pytest); scripts that call prepare(workers > 1) need the usual
+    # `if __name__ == "__main__":` guard
+    pool = (ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker)
             if workers > 1 else None)
     progress = Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), disable=not show_progress, transient=False)
@@ -345,7 +348,7 @@ def prepare(
             n_valid = sum(1 for s in sequences for r in checks[(s.scene, s.sequence)].values()
                           if r["ok"] and s.split_of_frame.get(r["index"]) is not None)
             if n_valid == 0:
-                reasons = sorted({f"{k.reason}: {k.file}" for k in skipped})[:5]
+                reasons = sorted({f"{k.reason}: {k.file}" + (f" ({k.detail})" if k.detail else "") for k in skipped})[:5]
                 raise PrepareError(f"no usable frame under {raw} (first problems: {reasons})")
 
             # -- stage 2: windows and fusion

@@ -459,7 +459,7 @@ def render_dataset(root: str | Path, cfg: SyntheticConfig, workers: int = 2) -> 
                     tasks.append((cfg, scene, q, i, pose, str(folder)))
     t0 = time.perf_counter()
     if workers > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(workers, mp_context=get_context("fork")) as pool:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             list(pool.map(_render_task, tasks, chunksize=8))
     else:
         for t in tasks:

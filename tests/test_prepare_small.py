@@ -1,0 +1,142 @@
+"""prepare on tiny datasets built from the format fixture: bad frames, resume, determinism, layouts."""
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from i2pbench.prepare import PrepareError, prepare, read_pairs
+
+from conftest import card_with
+from helpers import fixture_sequence
+
+
+def _corrupt_dataset(root, fixture):
+    seq = root / "redkitchen" / "seq-01"
+    fixture_sequence(fixture, seq, range(12))
+    f = lambda i, s: seq / f"frame-{i:06d}.{s}"  # noqa: E731
+    data = f(2, "color.png").read_bytes()
+    f(2, "color.png").write_bytes(data[: len(data) // 2])            # truncated PNG colour
+    data = f(3, "depth.png").read_bytes()
+    f(3, "depth.png").write_bytes(data[: len(data) // 3])            # truncated depth
+    f(4, "pose.txt").unlink()                                        # missing pose
+    f(5, "pose.txt").write_text("nan 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")  # NaN pose
+    f(6, "pose.txt").write_text("1 0.5 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")  # not rigid
+    import cv2
+
+    cv2.imwrite(str(f(7, "depth.png")), np.full((480, 640), 65535, np.uint16))  # all invalid
+    return seq
+
+
+def test_bad_frames_are_skipped_and_counted(tmp_path, format_fixture):
+    seq = _corrupt_dataset(tmp_path / "raw", format_fixture)
+    res = prepare(tmp_path / "raw", tmp_path / "out", card_with("7scenes", fragment_frames=2), workers=1,
+                  show_progress=False)
+    fr = res.summary["frames"]
+    assert fr["found"] == 12 and fr["valid"] == 6 and fr["skipped"] == 6
+    assert fr["skipped_by_reason"] == {"bad_pose": 2, "empty_depth": 1, "missing_pose": 1,
+                                       "unreadable_color": 1, "unreadable_depth": 1}
+    by_index = {s["index"]: s for s in res.summary["skipped_frames"]}
+    assert by_index[2]["file"] == str(seq / "frame-000002.color.png")
+    assert by_index[4]["file"].endswith("frame-000004.pose.txt")
+    assert "NaN" in by_index[5]["detail"] and "rigid" in by_index[6]["detail"]
+    # the 6 valid frames (0, 1, 8, 9, 10, 11) make three 2-frame windows
+    assert res.summary["fragments"]["written"] == 3
+    assert res.summary["pairs"]["train"] > 0
+    for r in read_pairs(tmp_path / "out"):
+        pts = np.load(tmp_path / "out" / r["cloud_file"])
+        assert pts.dtype == np.float32 and pts.shape[1] == 3 and len(pts) > 1000
+        assert (tmp_path / "out" / r["image_file"]).is_file() and (tmp_path / "out" / r["depth_file"]).is_file()
+        assert 0.5 <= r["overlap"] <= 1.0
+
+
+def test_no_usable_frame_is_a_clear_error(tmp_path, format_fixture):
+    seq = tmp_path / "raw" / "redkitchen" / "seq-01"
+    fixture_sequence(format_fixture, seq, range(2))
+    for p in seq.glob("*.pose.txt"):
+        p.unlink()
+    with pytest.raises(PrepareError, match="missing_pose"):
+        prepare(tmp_path / "raw", tmp_path / "out", card_with("7scenes", fragment_frames=2), workers=1,
+                show_progress=False)
+
+
+def test_rerun_is_byte_identical_and_resumes(tmp_path, format_fixture):
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(8))
+    card = card_with("7scenes", fragment_frames=2)
+    prepare(tmp_path / "raw", tmp_path / "a", card, workers=2, show_progress=False)
+    prepare(tmp_path / "raw", tmp_path / "b", card, workers=1, show_progress=False)
+    for name in ("pairs.jsonl", "summary.json", "protocol.toml"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    frags = sorted((tmp_path / "a" / "data").rglob("cloud_bin_*.npy"))
+    assert len(frags) == 4
+    assert [f.read_bytes() for f in frags] == [
+        (tmp_path / "b" / f.relative_to(tmp_path / "a")).read_bytes() for f in frags]
+    # simulate a run killed after fusing: one fragment gone, manifest and overlap caches gone
+    mtimes = {f: f.stat().st_mtime_ns for f in frags}
+    frags[1].unlink()
+    (tmp_path / "a" / "pairs.jsonl").unlink()
+    for c in (tmp_path / "a" / "cache" / "overlaps").iterdir():
+        c.unlink()
+    before = (tmp_path / "b" / "pairs.jsonl").read_bytes()
+    prepare(tmp_path / "raw", tmp_path / "a", card, workers=1, show_progress=False)
+    assert (tmp_path / "a" / "pairs.jsonl").read_bytes() == before
+    assert frags[1].is_file()
+    assert all(f.stat().st_mtime_ns == mtimes[f] for f in frags if f != frags[1])  # not redone
+
+
+def test_reference_metadata_export(tmp_path, format_fixture):
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-03", range(4))
+    res = prepare(tmp_path / "raw", tmp_path / "out", card_with("7scenes", fragment_frames=2), workers=1,
+                  export_matr_metadata=True, show_progress=False)
+    items = pickle.loads((tmp_path / "out" / "metadata" / "test-full.pkl").read_bytes())
+    assert len(items) == res.summary["pairs"]["test"] > 0
+    assert pickle.loads((tmp_path / "out" / "metadata" / "train-full.pkl").read_bytes()) == []
+    data = tmp_path / "out" / "data"
+    for it in items:
+        assert set(it) == {"scene_name", "image_file", "depth_file", "cloud_file", "overlap", "cloud_to_image"}
+        assert it["cloud_to_image"].shape == (4, 4)
+        # the reference parses "<scene>/<seq>/<name>_<number>.<ext>" and reads intrinsics per scene
+        for key in ("image_file", "depth_file", "cloud_file"):
+            assert (data / it[key]).is_file() and len(it[key].split(".")[0].split("/")) == 3
+        assert np.loadtxt(data / it["scene_name"] / "camera-intrinsics.txt").shape == (3, 3)
+
+
+def _quaternion_wxyz(rot):
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(rot).as_quat()
+    return [w, x, y, z]
+
+
+def test_rgbdv2_layouts_give_the_same_pairs(tmp_path, format_fixture):
+    """The 3DMatch-release and the original UW layout of the same frames prepare to the same pairs."""
+    import shutil
+
+    from i2pbench.io import read_pose
+
+    src = format_fixture / "redkitchen" / "seq-01"
+    release = tmp_path / "release" / "rgbd-scenes-v2-scene_11" / "seq-01"
+    uw_imgs = tmp_path / "uw" / "imgs" / "scene_11"
+    uw_imgs.mkdir(parents=True)
+    (tmp_path / "uw" / "pc").mkdir()
+    lines = []
+    for k, idx in enumerate((150, 160, 163, 170)):
+        release.mkdir(parents=True, exist_ok=True)
+        for suffix in ("color.png", "depth.png", "pose.txt"):
+            shutil.copyfile(src / f"frame-{idx:06d}.{suffix}", release / f"frame-{k:06d}.{suffix}")
+        shutil.copyfile(src / f"frame-{idx:06d}.color.png", uw_imgs / f"{k:05d}-color.png")
+        shutil.copyfile(src / f"frame-{idx:06d}.depth.png", uw_imgs / f"{k:05d}-depth.png")
+        pose = read_pose(src / f"frame-{idx:06d}.pose.txt")
+        lines.append(" ".join(repr(float(v)) for v in _quaternion_wxyz(pose[:3, :3]) + pose[:3, 3].tolist()))
+    (tmp_path / "uw" / "pc" / "11.pose").write_text("\n".join(lines) + "\n")
+    (release.parent / "camera-intrinsics.txt").write_text("570.3 0 320\n0 570.3 240\n0 0 1\n")
+    card = card_with("rgbdv2", fragment_frames=2)
+    a = prepare(tmp_path / "release", tmp_path / "out_a", card, workers=1, show_progress=False).pairs
+    b = prepare(tmp_path / "uw", tmp_path / "out_b", card, workers=1, show_progress=False).pairs
+    assert len(a) > 0 and [r["pair_id"] for r in a] == [r["pair_id"] for r in b]
+    assert all(r["split"] == "test" for r in a)  # scene 11 is a test scene
+    for ra, rb in zip(a, b):
+        assert abs(ra["overlap"] - rb["overlap"]) < 0.01
+        assert np.allclose(ra["cloud_to_image"], rb["cloud_to_image"], atol=2e-3)
+        assert np.allclose(ra["intrinsics"], rb["intrinsics"])
