@@ -58,7 +58,7 @@ def _run_prepare(raw: Path, out: Path, protocol: str, workers: int, export: bool
         card = load_protocol(protocol)
         result = prepare(raw, out, card, workers=workers, export_matr_metadata=export)
     except (DatasetLayoutError, PrepareError, FileNotFoundError, ValueError) as exc:
-        console.print(f"[red]error:[/] {exc}")
+        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
         raise typer.Exit(2) from None
     _print_summary(result)
     return result

@@ -1,0 +1,95 @@
+"""The synthetic benchmark: rendered in the 7-Scenes layout, prepared by the same adapter."""
+
+import json
+
+import numpy as np
+import pytest
+
+from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
+from i2pbench.io import read_depth_raw, read_pose
+from i2pbench.prepare import prepare, read_pairs
+from i2pbench.protocol import load_protocol
+
+TINY = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synthetic")
+    stats = render_dataset(root / "raw", TINY, workers=2)
+    res = prepare(root / "raw", root / "out", load_protocol("synthetic"), workers=2, show_progress=False)
+    return root, stats, res
+
+
+def test_render_writes_the_7scenes_layout(tiny):
+    root, stats, _ = tiny
+    assert stats["frames"] == stats["rendered"] == 100
+    scene = root / "raw" / "room00"
+    assert (scene / "TrainSplit.txt").read_text() == "sequence1\n"
+    assert (scene / "TestSplit.txt").read_text() == "sequence2\n"
+    assert not (scene / "camera-intrinsics.txt").exists()  # like the official release: defaults apply
+    seq = scene / "seq-01"
+    assert len(list(seq.glob("frame-*.color.png"))) == 50 == len(list(seq.glob("frame-*.pose.txt")))
+    depth = read_depth_raw(seq / "frame-000010.depth.png")
+    assert depth.dtype == np.uint16 and depth.shape == (480, 640)
+    valid = (depth > 0) & (depth < 65535)
+    assert 0.9 < valid.mean() < 0.9999 and (depth == 65535).any()  # holes, but mostly valid
+    assert 300 < np.median(depth[valid]) < 6000
+    pose = read_pose(seq / "frame-000010.pose.txt")
+    assert np.isfinite(pose).all()
+
+
+def test_render_is_deterministic_and_resumable(tiny, tmp_path):
+    root, _, _ = tiny
+    parts, room = room_parts(TINY.seed, 0)
+    pose = trajectory(TINY.seed, 0, 1, TINY.frames_per_sequence, room)[7]
+    c1, d1 = render_frame(TINY, 0, 1, 7, pose)
+    c2, d2 = render_frame(TINY, 0, 1, 7, pose)
+    assert np.array_equal(c1, c2) and np.array_equal(d1, d2)
+    assert np.array_equal(d1, read_depth_raw(root / "raw/room00/seq-01/frame-000007.depth.png"))
+    again = render_dataset(root / "raw", TINY, workers=1)
+    assert again["rendered"] == 0  # nothing redone
+    with pytest.raises(ValueError, match="rendered with"):
+        render_dataset(root / "raw", SyntheticConfig(scenes=2), workers=1)
+
+
+def test_depth_and_poses_are_consistent(tiny):
+    """Frame 10's depth moved into frame 20 by the poses agrees with frame 20's depth (Kinect noise only)."""
+    from i2pbench.geometry import backproject_depth, invert_rigid, project_points, transform_points
+    from i2pbench.io import depth_to_metres
+    from i2pbench.types import Intrinsics
+
+    root, _, _ = tiny
+    seq = root / "raw/room00/seq-01"
+    k = Intrinsics(585.0, 585.0, 320.0, 240.0)
+    da = depth_to_metres(read_depth_raw(seq / "frame-000010.depth.png"))
+    db = depth_to_metres(read_depth_raw(seq / "frame-000020.depth.png"))
+    b_from_a = invert_rigid(read_pose(seq / "frame-000020.pose.txt")) @ read_pose(seq / "frame-000010.pose.txt")
+    pts, _ = backproject_depth(da, k, stride=2)
+    cam = transform_points(b_from_a, pts.astype(np.float64))
+    px, front = project_points(cam, k)
+    x, y = np.round(px[:, 0]).astype(int), np.round(px[:, 1]).astype(int)
+    ok = front & (x >= 0) & (x < 640) & (y >= 0) & (y < 480)
+    zb = db[y[ok], x[ok]]
+    seen = zb > 0
+    agree = np.abs(zb[seen] - cam[ok][seen, 2]) < 0.05
+    assert ok.mean() > 0.5 and agree.mean() > 0.9, (ok.mean(), agree.mean())
+
+
+def test_prepared_synthetic_has_real_pairs(tiny):
+    root, _, res = tiny
+    rows = read_pairs(res.out)
+    assert rows and {r["split"] for r in rows} == {"train", "test"}
+    assert all(r["overlap"] >= 0.5 for r in rows)
+    # an image/fragment pair from different windows exists: real pairing, not only own windows
+    assert any(r["image_frame"] != r["cloud_frame"] for r in rows)
+
+
+def test_misregistration_offsets_colour(tmp_path):
+    cfg = SyntheticConfig(scenes=1, sequences_per_scene=1, frames_per_sequence=2, seed=3, misregistration=True)
+    _, room = room_parts(cfg.seed, 0)
+    pose = trajectory(cfg.seed, 0, 1, 2, room)[0]
+    c_off, d_off = render_frame(cfg, 0, 1, 0, pose)
+    c_reg, d_reg = render_frame(TINY, 0, 1, 0, pose) if TINY.seed == cfg.seed else (None, None)
+    assert np.array_equal(d_off, d_reg)  # depth unchanged
+    assert np.abs(c_off.astype(int) - c_reg.astype(int)).mean() > 5  # colour moved
