@@ -351,8 +351,9 @@ def kinect_depth(hit: dict, rng: np.random.Generator, max_depth_m: float = 6.0) 
     """(H, W) uint16 mm depth with Kinect-like noise and holes (65535 = hole, 0 = no return).
 
     Axial noise sigma(z) = 1.2 mm + 1.9 mm * (z - 0.4)^2 (Nguyen et al. 2012); pixels seen at
-    grazing angles (|cos| < 0.12) and half the pixels at depth discontinuities drop out; 0.3 %
-    speckle and up to two elliptical blobs of holes per frame (specular/absorbing spots).
+    grazing angles (|cos| < 0.12) and 70 % of a 5-pixel band around depth discontinuities drop
+    out; 0.3 % speckle and one to four elliptical blobs of holes per frame (specular/absorbing
+    spots). Invalid pixels make up a few percent of a frame, as in 7-Scenes.
     """
     z = hit["z"].astype(np.float64)
     h, w = z.shape
@@ -366,11 +367,16 @@ def kinect_depth(hit: dict, rng: np.random.Generator, max_depth_m: float = 6.0) 
     dz = np.zeros_like(zf)
     dz[:, 1:] = np.maximum(dz[:, 1:], np.abs(np.diff(zf, axis=1)))
     dz[1:, :] = np.maximum(dz[1:, :], np.abs(np.diff(zf, axis=0)))
-    hole |= (dz > 0.04 * np.maximum(zf, 0.5)) & (rng.random(z.shape) < 0.5)
+    # structured-light sensors lose a band of a few pixels around depth discontinuities
+    import cv2
+
+    edges = (dz > 0.04 * np.maximum(zf, 0.5)).astype(np.uint8)
+    band = cv2.dilate(edges, np.ones((5, 5), np.uint8)).astype(bool)
+    hole |= band & (rng.random(z.shape) < 0.7)
     hole |= rng.random(z.shape) < 0.003
-    rows, cols = np.mgrid[0:h, 0:w]
-    for _ in range(int(rng.integers(0, 3))):
-        cy, cx, ry, rx = rng.uniform(0, h), rng.uniform(0, w), rng.uniform(4, 18), rng.uniform(4, 18)
+    rows, cols = np.ogrid[0:h, 0:w]
+    for _ in range(int(rng.integers(1, 5))):
+        cy, cx, ry, rx = rng.uniform(0, h), rng.uniform(0, w), rng.uniform(6, 30), rng.uniform(6, 30)
         hole |= ((rows - cy) / ry) ** 2 + ((cols - cx) / rx) ** 2 < 1
     out = np.clip(mm, 1, 65534).astype(np.uint16)
     out[hole] = 65535
