@@ -97,3 +97,80 @@ class SkipRecord:
     reason: str
     file: str
     detail: str = ""
+
+
+@dataclass
+class Pair:
+    """What a matcher may see of one image/point-cloud pair (never the ground truth).
+
+    Attributes:
+        pair_id: manifest id.
+        scene: scene name.
+        image: (H, W, 3) uint8 RGB image.
+        intrinsics: camera intrinsics of the image.
+        points: (N, 3) float32 cloud points in the cloud's own frame (metres), after the
+            protocol's point subsampling and any occlusion.
+        depth: (H, W) float32 metres, only when the protocol grants depth to matchers, else None.
+        seed: a per-pair integer for matchers that sample (stable across runs).
+    """
+
+    pair_id: str
+    scene: str
+    image: np.ndarray
+    intrinsics: Intrinsics
+    points: np.ndarray
+    depth: np.ndarray | None = None
+    seed: int = 0
+
+
+@dataclass
+class Target:
+    """Ground truth of a pair, kept away from matchers.
+
+    Attributes:
+        cam_from_cloud: (4, 4) float64 ground-truth transform, ``p_cam = R p + t``.
+        depth: (H, W) float32 query depth in metres (0 = invalid), used by the metrics.
+        overlap: the pair's recorded overlap.
+    """
+
+    cam_from_cloud: np.ndarray
+    depth: np.ndarray
+    overlap: float = 0.0
+
+
+@dataclass
+class Correspondences:
+    """A matcher's output.
+
+    Attributes:
+        pixels: (M, 2) float32 pixel coordinates in (x, y) = (column, row) order; integer values
+            are pixel centres (OpenCV's convention; pycolmap's +0.5 is applied at its boundary).
+        points: (M, 3) float32 cloud points (cloud frame, metres).
+        scores: (M,) float32 confidence, higher is better.
+        extras: optional named arrays (e.g. ``patch_pairs`` (P, 2) int64 for PIR).
+    """
+
+    pixels: np.ndarray
+    points: np.ndarray
+    scores: np.ndarray
+    extras: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls) -> "Correspondences":
+        return cls(np.zeros((0, 2), np.float32), np.zeros((0, 3), np.float32), np.zeros((0,), np.float32))
+
+    def __len__(self) -> int:
+        return len(self.pixels)
+
+    def check(self) -> "Correspondences":
+        """Raise ValueError unless shapes agree and values are finite; returns self (float32 arrays)."""
+        self.pixels = np.asarray(self.pixels, np.float32).reshape(-1, 2)
+        self.points = np.asarray(self.points, np.float32).reshape(-1, 3)
+        self.scores = np.asarray(self.scores, np.float32).reshape(-1)
+        if not (len(self.pixels) == len(self.points) == len(self.scores)):
+            raise ValueError(f"correspondence arrays disagree: {len(self.pixels)} pixels, "
+                             f"{len(self.points)} points, {len(self.scores)} scores")
+        for name in ("pixels", "points", "scores"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"non-finite values in correspondences.{name}")
+        return self

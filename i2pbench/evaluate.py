@@ -1,0 +1,144 @@
+"""``evaluate``: cached predictions -> per-pair metrics and summaries. Never runs a matcher.
+
+Writes ``RUN/eval-<key>/results.csv`` (one row per pair), ``summary.json`` (per-scene values, the
+mean over scenes - the published convention - and the mean over pairs) and ``eval.json`` (the
+evaluation settings). ``<key>`` hashes the settings, so changing a RANSAC setting re-runs only this
+step. A pair with no prediction or a failed prediction counts as IR = 0, not registered.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .io import atomic_write_json, atomic_write_text
+from .loader import PreparedPairs
+from .metrics import correspondence_residuals_m, inlier_ratio, rmse_m, rotation_error_deg, translation_error_m
+from .pose import solve
+from .predict import load_prediction
+
+METRICS = ("ir", "fmr", "rr", "rre_deg", "rte_m")
+
+
+def eval_settings(protocol, solver: str, ransac_seeds: int) -> dict:
+    ev = protocol.section("evaluation")
+    return {
+        "solver": solver, "ransac_seeds": int(ransac_seeds),
+        "inlier_threshold_m": float(ev.get("inlier_threshold_m", 0.05)),
+        "fmr_threshold": float(ev.get("fmr_threshold", 0.1)),
+        "rmse_threshold_m": float(ev.get("rmse_threshold_m", 0.1)),
+        "pnp_reprojection_px": float(ev.get("pnp_reprojection_px", 8.0)),
+        "pnp_max_iterations": int(ev.get("pnp_max_iterations", 50000)),
+        "pnp_confidence": float(ev.get("pnp_confidence", 0.99)),
+    }
+
+
+def evaluate_pair(corr, pair, target, s: dict) -> dict:
+    """Metrics of one pair under settings ``s`` (see :func:`eval_settings`)."""
+    res = correspondence_residuals_m(corr.pixels, corr.points, target.depth, pair.intrinsics, target.cam_from_cloud)
+    ir = inlier_ratio(res, s["inlier_threshold_m"])
+    row = {"n_corr": len(corr), "ir": ir, "fmr": float(ir >= s["fmr_threshold"])}
+    registered, rre, rte, rmse, fails = [], [], [], [], []
+    for seed in range(max(1, s["ransac_seeds"])):
+        pose = solve(s["solver"], corr.pixels, corr.points, pair.intrinsics, seed=seed,
+                     reprojection_px=s["pnp_reprojection_px"], max_iterations=s["pnp_max_iterations"],
+                     confidence=s["pnp_confidence"])
+        if not pose.success:
+            registered.append(0.0)
+            fails.append(pose.reason)
+            continue
+        e = rmse_m(pair.points, target.cam_from_cloud, pose.cam_from_cloud)
+        rmse.append(e)
+        ok = e < s["rmse_threshold_m"]
+        registered.append(float(ok))
+        if ok:
+            rre.append(rotation_error_deg(target.cam_from_cloud[:3, :3], pose.cam_from_cloud[:3, :3]))
+            rte.append(translation_error_m(target.cam_from_cloud[:3, 3], pose.cam_from_cloud[:3, 3]))
+    row.update({
+        "rr": float(np.mean(registered)), "rr_std": float(np.std(registered)),
+        "rre_deg": float(np.mean(rre)) if rre else np.nan, "rte_m": float(np.mean(rte)) if rte else np.nan,
+        "rmse_m": float(np.median(rmse)) if rmse else np.nan,
+        "pnp_failures": len(fails), "pnp_failure": fails[0] if fails else "",
+    })
+    return row
+
+
+def _aggregate(df) -> dict:
+    """Per-scene means, the mean over scenes and the mean over pairs (RRE/RTE over registered pairs)."""
+    per_scene = {}
+    for scene, g in df.groupby("scene", sort=True):
+        reg = g[g["rr"] > 0]
+        per_scene[scene] = {"pairs": int(len(g)), "ir": float(g["ir"].mean()), "fmr": float(g["fmr"].mean()),
+                            "rr": float(g["rr"].mean()),
+                            "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
+                            "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
+    scenes = list(per_scene.values())
+    mean_scenes = {k: float(np.mean([s[k] for s in scenes])) for k in ("ir", "fmr", "rr")}
+    for k in ("rre_deg", "rte_m"):
+        vals = [s[k] for s in scenes if s[k] is not None]
+        mean_scenes[k] = float(np.mean(vals)) if vals else None
+    reg = df[df["rr"] > 0]
+    mean_pairs = {"ir": float(df["ir"].mean()), "fmr": float(df["fmr"].mean()), "rr": float(df["rr"].mean()),
+                  "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
+                  "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
+    return {"per_scene": per_scene, "mean_over_scenes": mean_scenes, "mean_over_pairs": mean_pairs}
+
+
+def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, show_progress: bool = True) -> Path:
+    """Evaluate the cached predictions of a run folder. Returns the ``eval-<key>`` folder."""
+    import pandas as pd
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    run = Path(run)
+    info = json.loads((run / "run.json").read_text())
+    cfg = info["config"]
+    pairs = PreparedPairs(cfg["data"], cfg["split"], cfg["occlusion"])
+    s = eval_settings(pairs.protocol, solver, ransac_seeds)
+    key = hashlib.sha256(json.dumps(s, sort_keys=True).encode()).hexdigest()[:10]
+    out = run / f"eval-{solver}-{key}"
+    rows = []
+    progress = Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), disable=not show_progress)
+    with progress:
+        task = progress.add_task("evaluate", total=len(pairs))
+        for k, meta in enumerate(pairs.rows):
+            pid = meta["pair_id"]
+            row = {"pair_id": pid, "scene": meta["scene"], "overlap": meta["overlap"]}
+            path = run / "predictions" / f"{pid}.npz"
+            t0 = time.perf_counter()
+            try:
+                corr, pinfo = load_prediction(path)
+                status = "ok"
+            except FileNotFoundError:
+                status = "failed" if (run / "predictions" / f"{pid}.error.json").is_file() else "missing"
+            except Exception:
+                status = "unreadable"
+            if status == "ok":
+                pair, target = pairs.load(k)
+                row |= {"status": "ok", **evaluate_pair(corr, pair, target, s),
+                        "matcher_time_s": pinfo["time_s"], "peak_mem_mb": pinfo["peak_mem_mb"]}
+            else:
+                row |= {"status": status, "n_corr": 0, "ir": 0.0, "fmr": 0.0, "rr": 0.0, "rr_std": 0.0,
+                        "rre_deg": np.nan, "rte_m": np.nan, "rmse_m": np.nan, "pnp_failures": 0,
+                        "pnp_failure": "", "matcher_time_s": np.nan, "peak_mem_mb": np.nan}
+            row["harness_time_s"] = time.perf_counter() - t0
+            rows.append(row)
+            progress.advance(task)
+    df = pd.DataFrame(rows)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "results.csv", df.to_csv(index=False))
+    summary = {
+        "run": str(run), "protocol": cfg["protocol"], "split": cfg["split"], "occlusion": cfg["occlusion"],
+        "matcher": cfg["matcher"], "oracle": info.get("oracle", False), "settings": s,
+        "pairs": int(len(df)), "status": {k: int(v) for k, v in df["status"].value_counts().items()},
+        "matcher_time_s_median": float(df["matcher_time_s"].median()) if df["matcher_time_s"].notna().any() else None,
+        "peak_mem_mb_max": float(df["peak_mem_mb"].max()) if df["peak_mem_mb"].notna().any() else None,
+        "harness_time_s_median": float(df["harness_time_s"].median()),
+    } | (_aggregate(df) if len(df) else {})
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_json(out / "eval.json", s)
+    return out

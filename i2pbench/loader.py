@@ -1,0 +1,100 @@
+"""Load prepared pairs as (Pair, Target), with the protocol's point subsampling and occlusion."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .io import depth_to_metres, read_color, read_depth_raw
+from .prepare import read_pairs
+from .protocol import Protocol, load_protocol
+from .types import Intrinsics, Pair, Target
+
+OCCLUSION_RADIUS_M = 0.15  # TEAMATCH.md: delete all points within 15 cm of a random point
+
+
+def stable_seed(*parts) -> int:
+    """A 31-bit integer from the text of ``parts`` (the same on every machine and run)."""
+    return int.from_bytes(hashlib.sha256("/".join(map(str, parts)).encode()).digest()[:4], "little") >> 1
+
+
+def occlude(points: np.ndarray, ratio: float, seed: int, radius_m: float = OCCLUSION_RADIUS_M) -> np.ndarray:
+    """Remove local structure: repeatedly delete every point within ``radius_m`` of a random
+    remaining point until at least ``ratio`` of the points are gone (TEAMATCH.md).
+
+    Args:
+        points: (N, 3) cloud.
+        ratio: fraction in [0, 1) to remove.
+        seed: per-pair seed.
+
+    Returns:
+        (M, 3) remaining points, in their original order, M <= (1 - ratio) N.
+    """
+    if ratio <= 0 or len(points) == 0:
+        return points
+    if ratio >= 1:
+        raise ValueError("occlusion ratio must be < 1")
+    rng = np.random.default_rng(seed)
+    tree = cKDTree(points)
+    keep = np.ones(len(points), bool)
+    target = int(np.ceil(ratio * len(points)))
+    removed = 0
+    while removed < target:
+        centre = rng.choice(np.flatnonzero(keep))
+        idx = np.asarray(tree.query_ball_point(points[centre], radius_m), dtype=np.int64)
+        idx = idx[keep[idx]]
+        keep[idx] = False
+        removed += len(idx)
+    return points[keep]
+
+
+class PreparedPairs:
+    """The pairs of one split of a prepared folder.
+
+    Args:
+        folder: a folder written by ``i2pbench prepare``.
+        split: ``train``, ``val`` or ``test``.
+        occlusion: occlusion ratio applied to the clouds (0 = none); the ground truth is unchanged.
+        protocol: the card (default: the folder's own ``protocol.toml``).
+    """
+
+    def __init__(self, folder: str | Path, split: str = "test", occlusion: float = 0.0,
+                 protocol: Protocol | None = None):
+        self.folder = Path(folder)
+        if not (self.folder / "pairs.jsonl").is_file():
+            raise FileNotFoundError(f"{self.folder}: no pairs.jsonl (run `i2pbench prepare` first)")
+        self.protocol = protocol or load_protocol(self.folder / "protocol.toml")
+        self.split = split
+        self.occlusion = float(occlusion)
+        self.rows = [r for r in read_pairs(self.folder) if r["split"] == split]
+        inp = self.protocol.section("input")
+        self.max_points = int(inp.get("max_points_train" if split == "train" else "max_points_test", 0) or 0)
+        self.depth_to_matcher = bool(inp.get("depth_to_matcher", False))
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def points(self, row: dict) -> np.ndarray:
+        """The cloud as matchers get it: seeded subsample to ``max_points``, then occlusion."""
+        pts = np.load(self.folder / row["cloud_file"]).astype(np.float32)
+        if self.max_points and len(pts) > self.max_points:
+            rng = np.random.default_rng(stable_seed("subsample", row["pair_id"]))
+            pts = pts[np.sort(rng.choice(len(pts), self.max_points, replace=False))]
+        if self.occlusion > 0:
+            pts = occlude(pts, self.occlusion, stable_seed("occlusion", row["pair_id"], self.occlusion))
+        return pts
+
+    def load(self, i: int) -> tuple[Pair, Target]:
+        row = self.rows[i]
+        h, w = row["image_size"]
+        intr = Intrinsics.from_matrix(row["intrinsics"], w, h)
+        image = read_color(self.folder / row["image_file"])
+        scale = float(self.protocol.dataset.get("depth_scale", 1000.0))
+        max_d = float(self.protocol.dataset.get("max_depth_m", 6.0))
+        depth = depth_to_metres(read_depth_raw(self.folder / row["depth_file"]), scale, max_d)
+        pair = Pair(row["pair_id"], row["scene"], image, intr, self.points(row),
+                    depth if self.depth_to_matcher else None, stable_seed("pair", row["pair_id"]))
+        return pair, Target(np.asarray(row["cloud_to_image"], np.float64), depth, float(row["overlap"]))

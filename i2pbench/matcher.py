@@ -1,0 +1,62 @@
+"""The matcher contract (DESIGN.md) and the entry-point registry.
+
+A matcher is a class registered under the ``i2pbench.matchers`` entry-point group::
+
+    class MyMatcher(Matcher):
+        name = "mine"
+        description = "one line shown by `i2pbench matchers`"
+        def __init__(self, **params): ...        # stores parameters, does nothing else
+        def setup(self, device="cpu"): ...        # loads weights, builds modules; returns self
+        def match(self, pair: Pair) -> Correspondences: ...
+
+Matchers that need the ground truth (oracles) set ``uses_ground_truth = True``; only they are
+given the :class:`~i2pbench.types.Target`, and results mark them as oracles.
+"""
+
+from __future__ import annotations
+
+import difflib
+from importlib.metadata import entry_points
+from typing import ClassVar
+
+from .types import Correspondences, Pair, Target
+
+GROUP = "i2pbench.matchers"
+
+
+class Matcher:
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    uses_ground_truth: ClassVar[bool] = False
+
+    def __init__(self, **params):
+        self.params = dict(params)
+
+    def setup(self, device: str = "cpu") -> "Matcher":
+        self.device = device
+        return self
+
+    def match(self, pair: Pair, target: Target | None = None) -> Correspondences:  # pragma: no cover
+        raise NotImplementedError
+
+
+class UnknownMatcherError(KeyError):
+    pass
+
+
+def registered() -> dict:
+    """name -> entry point, without importing any matcher module (lazy)."""
+    return {ep.name: ep for ep in entry_points(group=GROUP)}
+
+
+def matcher_class(name: str) -> type[Matcher]:
+    eps = registered()
+    if name not in eps:
+        close = difflib.get_close_matches(name, list(eps), n=3, cutoff=0.4)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise UnknownMatcherError(f"unknown matcher {name!r}{hint} (registered: {', '.join(sorted(eps))})")
+    return eps[name].load()
+
+
+def create_matcher(name: str, **params) -> Matcher:
+    return matcher_class(name)(**params)

@@ -1,0 +1,79 @@
+"""Trivial matchers that pin the metrics: an oracle built from the ground truth, and random pairs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from i2pbench.groundtruth import pixel_point_mutual
+from i2pbench.matcher import Matcher
+from i2pbench.metrics import correspondence_residuals_m
+from i2pbench.types import Correspondences, Pair, Target
+
+
+class OracleMatcher(Matcher):
+    """ORACLE: exact ground-truth pixel-point pairs (mutual nearest, 8 px / 3.75 cm), optionally
+    degraded. It reads the ground truth, so every result that uses it is marked as an oracle.
+
+    Params:
+        pixel_noise_px: std of Gaussian noise added to the pixels (default 0).
+        outlier_ratio: fraction of correspondences replaced by wrong ones (residual >= 5 cm).
+        count: number of correspondences (0 = all ground-truth pairs; else sampled with replacement
+            when there are fewer).
+        seed: sampling seed (combined with the pair's seed).
+    """
+
+    name = "oracle"
+    description = "ORACLE (reads ground truth): exact GT pixel-point pairs with optional noise/outliers"
+    uses_ground_truth = True
+
+    def match(self, pair: Pair, target: Target | None = None) -> Correspondences:
+        if target is None:
+            raise ValueError("the oracle needs the ground truth (Target)")
+        p = {"pixel_noise_px": 0.0, "outlier_ratio": 0.0, "count": 0, "seed": 0} | self.params
+        rng = np.random.default_rng([int(p["seed"]), pair.seed])
+        rc, idx = pixel_point_mutual(target.depth, pair.points, pair.intrinsics, target.cam_from_cloud)
+        if len(idx) == 0:
+            return Correspondences.empty()
+        if int(p["count"]) > 0:
+            sel = rng.choice(len(idx), int(p["count"]), replace=len(idx) < int(p["count"]))
+            rc, idx = rc[sel], idx[sel]
+        pixels = rc[:, ::-1].astype(np.float64)
+        if float(p["pixel_noise_px"]) > 0:
+            pixels = pixels + rng.normal(0, float(p["pixel_noise_px"]), pixels.shape)
+        points = pair.points[idx].astype(np.float64)
+        n_out = int(round(float(p["outlier_ratio"]) * len(points)))
+        if n_out:
+            bad = rng.choice(len(points), n_out, replace=False)
+            todo = bad
+            for _ in range(50):  # redraw until every replaced pair really is an outlier
+                points[todo] = pair.points[rng.integers(0, len(pair.points), len(todo))]
+                res = correspondence_residuals_m(pixels[todo], points[todo], target.depth, pair.intrinsics,
+                                                 target.cam_from_cloud)
+                todo = todo[res < 0.05]
+                if len(todo) == 0:
+                    break
+        scores = rng.uniform(0.5, 1.0, len(points))
+        return Correspondences(pixels.astype(np.float32), points.astype(np.float32), scores.astype(np.float32))
+
+
+class RandomMatcher(Matcher):
+    """Random pixels paired with random cloud points (a floor: it must never register).
+
+    Params:
+        count: correspondences per pair (default 1000). seed: sampling seed.
+    """
+
+    name = "random"
+    description = "random pixels paired with random cloud points (RR must be 0)"
+
+    def match(self, pair: Pair, target: Target | None = None) -> Correspondences:
+        p = {"count": 1000, "seed": 0} | self.params
+        if len(pair.points) == 0:
+            return Correspondences.empty()
+        rng = np.random.default_rng([int(p["seed"]), pair.seed])
+        n = int(p["count"])
+        h, w = pair.image.shape[:2]
+        pixels = np.stack([rng.uniform(0, w - 1, n), rng.uniform(0, h - 1, n)], 1)
+        points = pair.points[rng.integers(0, len(pair.points), n)]
+        return Correspondences(pixels.astype(np.float32), points.astype(np.float32),
+                               rng.uniform(0, 1, n).astype(np.float32))
