@@ -145,6 +145,144 @@ def contact_sheet_cmd(
     console.print(f"contact sheet: {contact_sheet(data, out, title=title or str(data))}")
 
 
+def _parse_params(items: list[str]) -> dict:
+    """``key=value`` strings -> dict, values read as JSON when they parse (numbers, booleans)."""
+    import json
+
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise typer.BadParameter(f"--param wants key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _parse_shard(shard: Optional[str]) -> tuple[int, int]:
+    import os
+
+    if shard:
+        i, n = (int(x) for x in shard.split("/"))
+        if not 0 <= i < n:
+            raise typer.BadParameter(f"--shard i/n needs 0 <= i < n, got {shard}")
+        return i, n
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun / torch.distributed launchers
+        return int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+    return 0, 1
+
+
+def _print_eval(ev_dir: Path) -> None:
+    import json
+
+    s = json.loads((ev_dir / "summary.json").read_text())
+    m = s["matcher"]
+    tag = " [ORACLE]" if s.get("oracle") else ""
+    table = Table(title=f"{m['name']}{tag} on {s['protocol']['name']} {s['split']}, occlusion {s['occlusion']:g}, "
+                        f"solver {s['settings']['solver']}")
+    for col in ("scene", "pairs", "IR %", "FMR %", "RR %", "RRE deg", "RTE cm"):
+        table.add_column(col, justify="right" if col != "scene" else "left")
+
+    def fmt(v, scale=100.0):
+        return "-" if v is None else f"{scale * v:.1f}"
+
+    for scene, v in s.get("per_scene", {}).items():
+        table.add_row(scene, str(v["pairs"]), fmt(v["ir"]), fmt(v["fmr"]), fmt(v["rr"]), fmt(v["rre_deg"], 1),
+                      fmt(v["rte_m"]))
+    for label, key in (("mean over scenes", "mean_over_scenes"), ("mean over pairs", "mean_over_pairs")):
+        if key in s:
+            v = s[key]
+            table.add_row(f"[bold]{label}", str(s["pairs"]), fmt(v["ir"]), fmt(v["fmr"]), fmt(v["rr"]),
+                          fmt(v["rre_deg"], 1), fmt(v["rte_m"]))
+    console.print(table)
+    bad = {k: v for k, v in s["status"].items() if k != "ok"}
+    if bad:
+        console.print(f"[yellow]pairs without a usable prediction:[/] {bad} (counted as not registered)")
+    console.print(f"results: {ev_dir / 'results.csv'}")
+
+
+@app.command("matchers")
+def list_matchers():
+    """List the registered matchers (entry-point group i2pbench.matchers)."""
+    from .matcher import matcher_class, registered
+
+    table = Table(title="registered matchers")
+    table.add_column("name")
+    table.add_column("description")
+    for name in sorted(registered()):
+        try:
+            desc = matcher_class(name).description
+        except Exception as exc:  # a broken third-party plug-in must not hide the others
+            desc = f"[red]fails to load: {exc}"
+        table.add_row(name, desc)
+    console.print(table)
+
+
+@app.command("eval")
+def eval_cmd(
+    matcher: str = typer.Option(..., help="registered matcher name (see `i2pbench matchers`)"),
+    data: Path = typer.Option(..., help="prepared folder"),
+    out: Path = typer.Option(..., help="output folder (one run folder per occlusion level inside)"),
+    param: list[str] = typer.Option([], "--param", help="matcher parameter key=value (repeatable)"),
+    checkpoint: Optional[Path] = typer.Option(None, help="weights for the matcher"),
+    split: str = typer.Option("test", help="train, val or test"),
+    occlusion: str = typer.Option("0", help="comma-separated occlusion ratios, e.g. 0.2,0.4,0.6 (0 is always added)"),
+    solver: str = typer.Option("opencv", help="opencv (the reference's P3P RANSAC) or pycolmap (LO-RANSAC)"),
+    ransac_seeds: int = typer.Option(1, help="repeat PnP with K shuffled input orders; RR is the mean"),
+    device: str = typer.Option("cpu", help="cpu or cuda"),
+    shard: Optional[str] = typer.Option(None, help="i/n: predict only this share of the pairs (then `i2pbench merge`)"),
+    overwrite: bool = typer.Option(False, help="replace predictions made with another configuration"),
+    fail_fast: bool = typer.Option(False, help="stop at the first matcher error instead of recording it"),
+):
+    """Predict (cached, resumable) then evaluate, for every occlusion level."""
+    from .evaluate import evaluate
+    from .matcher import UnknownMatcherError
+    from .predict import RunConfigMismatch, predict
+
+    levels = sorted({0.0} | {float(x) for x in occlusion.split(",") if x.strip()})
+    i, n = _parse_shard(shard)
+    for level in levels:
+        run_dir = out / f"occlusion-{level:.2f}"
+        try:
+            predict(data, matcher, run_dir, params=_parse_params(param), split=split, occlusion=level,
+                    checkpoint=str(checkpoint) if checkpoint else None, device=device, overwrite=overwrite,
+                    fail_fast=fail_fast, shard=(i, n))
+        except (UnknownMatcherError, RunConfigMismatch, FileNotFoundError) as exc:
+            console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+            raise typer.Exit(2) from None
+        if n > 1:
+            console.print(f"shard {i}/{n} of {run_dir} done; run `i2pbench merge --run {run_dir}` after all shards")
+            continue
+        _print_eval(evaluate(run_dir, solver=solver, ransac_seeds=ransac_seeds))
+
+
+@app.command("merge")
+def merge_cmd(
+    run: list[Path] = typer.Option(..., help="run folder(s) whose shards have finished"),
+    solver: str = typer.Option("opencv", help="opencv or pycolmap"),
+    ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders"),
+):
+    """Evaluate run folders filled by several shards (missing predictions count as failures)."""
+    from .evaluate import evaluate
+
+    for r in run:
+        _print_eval(evaluate(r, solver=solver, ransac_seeds=ransac_seeds))
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    run: Path = typer.Option(..., help="a run folder with predictions"),
+    solver: str = typer.Option("opencv", help="opencv or pycolmap"),
+    ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders"),
+):
+    """Re-evaluate cached predictions (e.g. with another solver) without running the matcher."""
+    from .evaluate import evaluate
+
+    _print_eval(evaluate(run, solver=solver, ransac_seeds=ransac_seeds))
+
+
 @bench_app.command("prepare")
 def bench_prepare(
     raw: Path = typer.Option(..., help="raw 7-Scenes-layout root"),

@@ -40,7 +40,7 @@ class Matcher:
         raise NotImplementedError
 
 
-class UnknownMatcherError(KeyError):
+class UnknownMatcherError(LookupError):
     pass
 
 

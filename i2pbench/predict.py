@@ -125,14 +125,15 @@ def _timed_match(matcher, pair, target, device: str):
 
 
 def predict(
-    data: str | Path, matcher: str, out: str | Path, params: dict | None = None, split: str = "test",
+    data: str | Path, matcher, out: str | Path, params: dict | None = None, split: str = "test",
     occlusion: float = 0.0, checkpoint: str | None = None, device: str = "cpu", overwrite: bool = False,
     fail_fast: bool = False, shard: tuple[int, int] = (0, 1), show_progress: bool = True,
 ) -> Path:
     """Predict correspondences for every pair of ``split`` (or this shard's share of them).
 
     Args:
-        data: prepared folder. matcher: registered matcher name. out: run folder.
+        data: prepared folder. matcher: registered matcher name, or a Matcher instance (not yet set up).
+        out: run folder.
         params: matcher parameters. occlusion: cloud occlusion ratio (TEAMATCH.md).
         checkpoint: weights file handed to the matcher as ``checkpoint`` (hashed into run.json).
         shard: (i, n) - this process handles pairs i, i + n, i + 2n, ...
@@ -145,7 +146,11 @@ def predict(
     out = Path(out)
     params = dict(params or {})
     pairs = PreparedPairs(data, split, occlusion)
-    config = run_config(Path(data), split, occlusion, matcher, params, checkpoint, pairs.protocol)
+    if isinstance(matcher, str):
+        m = create_matcher(matcher, **(params | ({"checkpoint": checkpoint} if checkpoint else {})))
+    else:
+        m, params = matcher, dict(getattr(matcher, "params", {}))
+    config = run_config(Path(data), split, occlusion, m.name, params, checkpoint, pairs.protocol)
     run_json = out / "run.json"
     if run_json.is_file():
         have = json.loads(run_json.read_text())
@@ -155,7 +160,6 @@ def predict(
                                         f"({have.get('config')}); pass --overwrite or another --out")
             for f in (out / "predictions").glob("*"):
                 f.unlink()
-    m = create_matcher(matcher, **(params | ({"checkpoint": checkpoint} if checkpoint else {})))
     m.setup(device)
     atomic_write_json(run_json, {"config": config, "oracle": bool(m.uses_ground_truth),
                                  "description": m.description, "git_revision": git_revision(),
@@ -167,7 +171,7 @@ def predict(
     progress = Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), disable=not show_progress)
     with progress:
-        task = progress.add_task(f"predict {matcher}", total=len(mine))
+        task = progress.add_task(f"predict {m.name}", total=len(mine))
         for k in mine:
             pid = pairs.rows[k]["pair_id"]
             path = pred_dir / f"{pid}.npz"

@@ -38,3 +38,29 @@ def card_with(name: str, **pairs_overrides) -> Protocol:
     data = tomllib.loads(base.source_text)
     data["pairs"].update(pairs_overrides)
     return Protocol(base.name, base.version, data, base.source_text)
+
+
+@pytest.fixture(scope="session")
+def tiny_synthetic(tmp_path_factory):
+    """One room, two sequences of 50 frames, rendered and prepared once per test session.
+
+    Returns:
+        (root, render stats, PrepareResult); raw frames in root/raw, prepared data in root/out.
+    """
+    from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset
+    from i2pbench.prepare import prepare
+
+    cfg = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
+    root = tmp_path_factory.mktemp("synthetic")
+    stats = render_dataset(root / "raw", cfg, workers=2)
+    res = prepare(root / "raw", root / "out", load_protocol("synthetic"), workers=2, show_progress=False)
+    return root, stats, res
+
+
+@pytest.fixture(scope="session")
+def real_mini(tmp_path_factory):
+    """The shared 600 real frames prepared with the 7scenes-mini card, once per session."""
+    from i2pbench.prepare import prepare
+
+    out = tmp_path_factory.mktemp("mini") / "out"
+    return prepare(need(REDKITCHEN), out, load_protocol("7scenes-mini"), workers=2, show_progress=False)

@@ -18,10 +18,8 @@ pytestmark = pytest.mark.shared_data
 
 
 @pytest.fixture(scope="module")
-def mini(tmp_path_factory):
-    out = tmp_path_factory.mktemp("mini") / "out"
-    res = prepare(need(REDKITCHEN), out, load_protocol("7scenes-mini"), workers=2, show_progress=False)
-    return res
+def mini(real_mini):
+    return real_mini
 
 
 def independent_overlap(prepared, row, wrong_direction=False):

@@ -14,11 +14,8 @@ TINY = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, 
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    root = tmp_path_factory.mktemp("synthetic")
-    stats = render_dataset(root / "raw", TINY, workers=2)
-    res = prepare(root / "raw", root / "out", load_protocol("synthetic"), workers=2, show_progress=False)
-    return root, stats, res
+def tiny(tiny_synthetic):
+    return tiny_synthetic
 
 
 def test_render_writes_the_7scenes_layout(tiny):

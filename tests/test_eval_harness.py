@@ -1,0 +1,156 @@
+"""predict -> evaluate end to end: the oracle and random matchers pin the metrics; resume and failures."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from i2pbench.evaluate import evaluate
+from i2pbench.matcher import Matcher
+from i2pbench.predict import RunConfigMismatch, predict
+
+from conftest import card_with
+
+
+@pytest.fixture(scope="module")
+def many_pairs(tiny_synthetic, tmp_path_factory):
+    """The tiny synthetic frames prepared with 5-frame windows: many test pairs, for kill/resume."""
+    from i2pbench.prepare import prepare
+
+    root = tiny_synthetic[0]
+    return prepare(root / "raw", tmp_path_factory.mktemp("many") / "out", card_with("synthetic", fragment_frames=5),
+                   workers=2, show_progress=False)
+
+
+def summary(ev_dir):
+    return json.loads((ev_dir / "summary.json").read_text())
+
+
+def run_eval(data, name, out, **params):
+    return summary(evaluate(predict(data, name, out, params=params, show_progress=False), show_progress=False))
+
+
+def test_oracle_and_random_on_synthetic(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[2].out
+    s = run_eval(data, "oracle", tmp_path / "exact")
+    assert s["oracle"] is True and s["status"] == {"ok": s["pairs"]} and s["pairs"] > 0
+    assert s["mean_over_scenes"]["ir"] == s["mean_over_scenes"]["fmr"] == s["mean_over_scenes"]["rr"] == 1.0
+    s = run_eval(data, "oracle", tmp_path / "out70", outlier_ratio=0.7)
+    assert abs(s["mean_over_pairs"]["ir"] - 0.30) < 0.02
+    s = run_eval(data, "random", tmp_path / "random", count=300)
+    assert s["mean_over_scenes"]["rr"] == 0.0 and s["oracle"] is False
+
+
+@pytest.mark.shared_data
+def test_oracle_and_random_on_real_mini(real_mini, tmp_path):
+    s = run_eval(real_mini.out, "oracle", tmp_path / "exact")
+    assert s["pairs"] == real_mini.summary["pairs"]["test"]
+    assert s["mean_over_scenes"]["ir"] == s["mean_over_scenes"]["fmr"] == s["mean_over_scenes"]["rr"] == 1.0
+    s = run_eval(real_mini.out, "oracle", tmp_path / "out70", outlier_ratio=0.7, count=2000)
+    assert abs(s["mean_over_pairs"]["ir"] - 0.30) < 0.02
+    assert s["mean_over_scenes"]["rr"] > 0.9
+    s = run_eval(real_mini.out, "random", tmp_path / "random", count=300)
+    assert s["mean_over_scenes"]["rr"] == 0.0
+
+
+def test_occlusion_removes_points_and_keeps_ground_truth(tiny_synthetic):
+    from i2pbench.loader import PreparedPairs, occlude
+
+    data = tiny_synthetic[2].out
+    full, occ = PreparedPairs(data, "test"), PreparedPairs(data, "test", occlusion=0.4)
+    (p0, t0), (p1, t1) = full.load(0), occ.load(0)
+    assert 0.55 * len(p0.points) <= len(p1.points) <= 0.6 * len(p0.points) + 1
+    assert np.array_equal(t0.cam_from_cloud, t1.cam_from_cloud)
+    assert np.array_equal(p1.points, occ.load(0)[0].points)  # seeded per pair
+    pts = np.random.default_rng(0).uniform(0, 2, (5000, 3))
+    kept = occlude(pts, 0.2, seed=1)
+    assert len(kept) <= 4000 and len(kept) > 3000
+
+
+class Flaky(Matcher):
+    name = "flaky"
+    description = "raises on every second pair"
+
+    def match(self, pair, target=None):
+        if int(pair.pair_id[-2:]) % 2:
+            raise RuntimeError("boom")
+        from i2pbench.types import Correspondences
+
+        return Correspondences.empty()
+
+
+def test_matcher_errors_are_recorded_and_the_run_goes_on(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[2].out
+    run = predict(data, Flaky(), tmp_path / "flaky", show_progress=False)
+    errors = list((run / "predictions").glob("*.error.json"))
+    oks = list((run / "predictions").glob("*.npz"))
+    assert errors and oks
+    assert "boom" in json.loads(errors[0].read_text())["error"]
+    s = summary(evaluate(run, show_progress=False))
+    assert s["status"].get("failed") == len(errors) and s["mean_over_pairs"]["rr"] == 0.0
+    with pytest.raises(RuntimeError, match="boom"):
+        predict(data, Flaky(), tmp_path / "flaky2", fail_fast=True, show_progress=False)
+
+
+def test_changed_config_is_refused_without_overwrite(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[2].out
+    predict(data, "random", tmp_path / "r", params={"count": 10}, show_progress=False)
+    with pytest.raises(RunConfigMismatch):
+        predict(data, "random", tmp_path / "r", params={"count": 20}, show_progress=False)
+    predict(data, "random", tmp_path / "r", params={"count": 20}, overwrite=True, show_progress=False)
+    info = json.loads((tmp_path / "r" / "run.json").read_text())
+    assert info["config"]["matcher"]["params"] == {"count": 20}
+    assert info["git_revision"] and "numpy" in info["versions"]
+
+
+def _cli(*args):
+    return [sys.executable, "-m", "i2pbench.cli", *args]
+
+
+def test_killed_eval_resumes_and_truncated_npz_is_redone(many_pairs, tmp_path):
+    data = many_pairs.out
+    out = tmp_path / "kill"
+    proc = subprocess.Popen(_cli("eval", "--matcher", "oracle", "--data", str(data), "--out", str(out)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    pred = out / "occlusion-0.00" / "predictions"
+    t0 = time.time()
+    while time.time() - t0 < 120 and len(list(pred.glob("*.npz")) if pred.exists() else []) < 3:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = sorted(pred.glob("*.npz"))
+    n_total = sum(1 for r in many_pairs.pairs if r["split"] == "test")
+    assert 3 <= len(done) < n_total, "the kill came too late to test resuming"
+    mtimes = {p: p.stat().st_mtime_ns for p in done}
+    data_bytes = done[0].read_bytes()
+    done[0].write_bytes(data_bytes[: len(data_bytes) // 2])  # a truncated prediction
+    res = subprocess.run(_cli("eval", "--matcher", "oracle", "--data", str(data), "--out", str(out)),
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    after = sorted(pred.glob("*.npz"))
+    assert len(after) == n_total
+    assert done[0].read_bytes() != data_bytes[: len(data_bytes) // 2]  # redone
+    assert all(p.stat().st_mtime_ns == mtimes[p] for p in done[1:])  # finished pairs not redone
+    s = summary(next((out / "occlusion-0.00").glob("eval-*")))
+    assert s["mean_over_scenes"]["rr"] == 1.0
+
+
+def test_two_shards_merge_to_the_single_process_result(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[2].out
+    procs = [subprocess.Popen(_cli("eval", "--matcher", "oracle", "--param", "outlier_ratio=0.5", "--data", str(data),
+                                   "--out", str(tmp_path / "sharded"), "--shard", f"{i}/2"),
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(2)]
+    outs = [p.communicate()[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    run = tmp_path / "sharded" / "occlusion-0.00"
+    res = subprocess.run(_cli("merge", "--run", str(run)), capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr
+    merged = summary(next(run.glob("eval-*")))
+    single = run_eval(data, "oracle", tmp_path / "single", outlier_ratio=0.5)
+    assert merged["pairs"] == single["pairs"] and merged["status"] == single["status"]
+    assert merged["mean_over_scenes"] == single["mean_over_scenes"]

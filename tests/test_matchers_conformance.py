@@ -1,0 +1,66 @@
+"""Every registered matcher goes through the same checks (scikit-learn's parametrize_with_checks idea)."""
+
+import numpy as np
+import pytest
+
+from i2pbench.matcher import UnknownMatcherError, create_matcher, matcher_class, registered
+from i2pbench.types import Correspondences, Pair
+
+from scenes import box_scene, known_transform
+
+NAMES = sorted(registered())
+
+
+def run(m, pair, target):
+    return m.match(pair, target) if m.uses_ground_truth else m.match(pair)
+
+
+def test_baselines_are_registered():
+    assert {"oracle", "random"} <= set(NAMES)
+    with pytest.raises(UnknownMatcherError, match="did you mean oracle"):
+        matcher_class("oracel")
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_conformance(name):
+    cls = matcher_class(name)
+    assert cls.name == name and cls.description
+    pair, target, _ = box_scene(known_transform())
+    m = create_matcher(name).setup("cpu")
+    c = run(m, pair, target).check()
+    assert isinstance(c, Correspondences) and len(c) > 0
+    assert c.pixels.dtype == np.float32 and c.pixels.shape[1] == 2
+    assert c.points.dtype == np.float32 and c.points.shape[1] == 3 and c.scores.shape == (len(c),)
+    assert np.all(np.isfinite(c.pixels)) and np.all(np.isfinite(c.points)) and np.all(np.isfinite(c.scores))
+    h, w = pair.image.shape[:2]
+    assert np.all(c.pixels >= -0.5) and np.all(c.pixels[:, 0] <= w - 0.5) and np.all(c.pixels[:, 1] <= h - 0.5)
+    # every returned point is a point of the given cloud
+    cloud = {tuple(p) for p in pair.points.tolist()}
+    assert all(tuple(p) in cloud for p in c.points[:200].tolist())
+    # deterministic under a seed
+    c2 = run(create_matcher(name).setup("cpu"), pair, target)
+    assert np.array_equal(c.pixels, c2.pixels) and np.array_equal(c.points, c2.points)
+    # an empty cloud gives an empty result, not a crash
+    empty = Pair(pair.pair_id, pair.scene, pair.image, pair.intrinsics, np.zeros((0, 3), np.float32), None, pair.seed)
+    assert len(run(m, empty, target).check()) == 0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_no_ground_truth_reaches_ordinary_matchers(name, monkeypatch):
+    """The harness hands the Target only to matchers that declare uses_ground_truth (oracles)."""
+    from i2pbench import predict as predict_mod
+
+    seen = {}
+    cls = matcher_class(name)
+    m = create_matcher(name).setup("cpu")
+    orig = m.match
+
+    def spy(*args, **kwargs):
+        seen["args"] = len(args) + len(kwargs)
+        return orig(*args, **kwargs)
+
+    m.match = spy
+    pair, target, _ = box_scene()
+    predict_mod._timed_match(m, pair, target, "cpu")
+    assert seen["args"] == (2 if cls.uses_ground_truth else 1)
+    assert not any(hasattr(pair, a) for a in ("cam_from_cloud", "target", "transform"))
