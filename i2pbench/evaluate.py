@@ -17,7 +17,8 @@ import numpy as np
 
 from .io import atomic_write_json, atomic_write_text
 from .loader import PreparedPairs
-from .metrics import correspondence_residuals_m, inlier_ratio, rmse_m, rotation_error_deg, translation_error_m
+from .metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_ratio, rmse_m, rotation_error_deg,
+                      translation_error_m)
 from .pose import solve
 from .predict import load_prediction
 
@@ -37,11 +38,34 @@ def eval_settings(protocol, solver: str, ransac_seeds: int) -> dict:
     }
 
 
-def evaluate_pair(corr, pair, target, s: dict) -> dict:
+def patch_metrics(corr, pair, target, protocol) -> dict:
+    """PIR and PMR (PIR >= 0.1; also > 0, >= 0.3, >= 0.5 as the reference prints) when the prediction
+    carries ``patch_pairs`` (P, 2) = (global image node, point node); NaN otherwise. Point nodes are
+    the prediction's ``pcd_nodes`` when given, else the harness's own grid subsampling."""
+    if "patch_pairs" not in corr.extras:
+        return {"pir": np.nan, "pmr": np.nan}
+    from .patches import patch_ground_truth, point_nodes
+
+    inp = protocol.section("input")
+    nodes = corr.extras.get("pcd_nodes")
+    if nodes is None:
+        nodes = point_nodes(pair.points, float(inp.get("node_base_voxel_m", 0.025)), int(inp.get("node_stages", 4)))[-1]
+    gt = patch_ground_truth(target.depth, pair.points, nodes, pair.intrinsics, target.cam_from_cloud,
+                            tuple(inp.get("patch_grid", (24, 32))), int(inp.get("patch_levels", 3)),
+                            int(inp.get("patch_pixel_stride", 2)), int(inp.get("patch_points", 128)),
+                            int(inp.get("patch_min_points", 5)))
+    pir = patch_inlier_ratio(corr.extras["patch_pairs"], np.stack([gt["img_node"], gt["pcd_node"]], 1))
+    return {"pir": pir, "pmr": float(pir >= 0.1), "pmr_gt0": float(pir > 0), "pmr_03": float(pir >= 0.3),
+            "pmr_05": float(pir >= 0.5)}
+
+
+def evaluate_pair(corr, pair, target, s: dict, protocol=None) -> dict:
     """Metrics of one pair under settings ``s`` (see :func:`eval_settings`)."""
     res = correspondence_residuals_m(corr.pixels, corr.points, target.depth, pair.intrinsics, target.cam_from_cloud)
     ir = inlier_ratio(res, s["inlier_threshold_m"])
     row = {"n_corr": len(corr), "ir": ir, "fmr": float(ir >= s["fmr_threshold"])}
+    if protocol is not None:
+        row.update(patch_metrics(corr, pair, target, protocol))
     registered, rre, rte, rmse, fails = [], [], [], [], []
     for seed in range(max(1, s["ransac_seeds"])):
         pose = solve(s["solver"], corr.pixels, corr.points, pair.intrinsics, seed=seed,
@@ -67,22 +91,32 @@ def evaluate_pair(corr, pair, target, s: dict) -> dict:
     return row
 
 
+def _patch_means(g) -> dict:
+    """PIR / PMR means, None when the matcher reported no patch pairs (NaN rows are pairs without them)."""
+    out = {}
+    for k in ("pir", "pmr"):
+        vals = g[k].dropna() if k in g else []
+        out[k] = float(vals.mean()) if len(vals) else None
+    return out
+
+
 def _aggregate(df) -> dict:
     """Per-scene means, the mean over scenes and the mean over pairs (RRE/RTE over registered pairs)."""
     per_scene = {}
     for scene, g in df.groupby("scene", sort=True):
         reg = g[g["rr"] > 0]
         per_scene[scene] = {"pairs": int(len(g)), "ir": float(g["ir"].mean()), "fmr": float(g["fmr"].mean()),
-                            "rr": float(g["rr"].mean()),
+                            "rr": float(g["rr"].mean()), **_patch_means(g),
                             "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
                             "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
     scenes = list(per_scene.values())
     mean_scenes = {k: float(np.mean([s[k] for s in scenes])) for k in ("ir", "fmr", "rr")}
-    for k in ("rre_deg", "rte_m"):
+    for k in ("rre_deg", "rte_m", "pir", "pmr"):
         vals = [s[k] for s in scenes if s[k] is not None]
         mean_scenes[k] = float(np.mean(vals)) if vals else None
     reg = df[df["rr"] > 0]
     mean_pairs = {"ir": float(df["ir"].mean()), "fmr": float(df["fmr"].mean()), "rr": float(df["rr"].mean()),
+                  **_patch_means(df),
                   "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
                   "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
     return {"per_scene": per_scene, "mean_over_scenes": mean_scenes, "mean_over_pairs": mean_pairs}
@@ -119,10 +153,11 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
                 status = "unreadable"
             if status == "ok":
                 pair, target = pairs.load(k)
-                row |= {"status": "ok", **evaluate_pair(corr, pair, target, s),
+                row |= {"status": "ok", **evaluate_pair(corr, pair, target, s, pairs.protocol),
                         "matcher_time_s": pinfo["time_s"], "peak_mem_mb": pinfo["peak_mem_mb"]}
             else:
-                row |= {"status": status, "n_corr": 0, "ir": 0.0, "fmr": 0.0, "rr": 0.0, "rr_std": 0.0,
+                row |= {"status": status, "n_corr": 0, "ir": 0.0, "fmr": 0.0, "pir": 0.0, "pmr": 0.0, "rr": 0.0,
+                        "rr_std": 0.0,
                         "rre_deg": np.nan, "rte_m": np.nan, "rmse_m": np.nan, "pnp_failures": 0,
                         "pnp_failure": "", "matcher_time_s": np.nan, "peak_mem_mb": np.nan}
             row["harness_time_s"] = time.perf_counter() - t0

@@ -20,6 +20,9 @@ class OracleMatcher(Matcher):
         count: number of correspondences (0 = all ground-truth pairs; else sampled with replacement
             when there are fewer).
         seed: sampling seed (combined with the pair's seed).
+        patches: also return the ground-truth patch pairs (``patch_pairs``, ``pcd_nodes`` extras), so
+            that PIR is 1 by construction (default False: patch ground truth costs ~1 s per pair).
+        grid: coarse image grid for ``patches`` (default 24x32, the 480x640 preset).
     """
 
     name = "oracle"
@@ -29,7 +32,8 @@ class OracleMatcher(Matcher):
     def match(self, pair: Pair, target: Target | None = None) -> Correspondences:
         if target is None:
             raise ValueError("the oracle needs the ground truth (Target)")
-        p = {"pixel_noise_px": 0.0, "outlier_ratio": 0.0, "count": 0, "seed": 0} | self.params
+        p = {"pixel_noise_px": 0.0, "outlier_ratio": 0.0, "count": 0, "seed": 0, "patches": False,
+             "grid": [24, 32]} | self.params
         rng = np.random.default_rng([int(p["seed"]), pair.seed])
         rc, idx = pixel_point_mutual(target.depth, pair.points, pair.intrinsics, target.cam_from_cloud)
         if len(idx) == 0:
@@ -53,7 +57,16 @@ class OracleMatcher(Matcher):
                 if len(todo) == 0:
                     break
         scores = rng.uniform(0.5, 1.0, len(points))
-        return Correspondences(pixels.astype(np.float32), points.astype(np.float32), scores.astype(np.float32))
+        extras = {}
+        if p["patches"]:
+            from i2pbench.patches import patch_ground_truth, point_nodes
+
+            nodes = point_nodes(pair.points)[-1]
+            gt = patch_ground_truth(target.depth, pair.points, nodes, pair.intrinsics, target.cam_from_cloud,
+                                    tuple(p["grid"]))
+            extras = {"patch_pairs": np.stack([gt["img_node"], gt["pcd_node"]], 1), "pcd_nodes": nodes}
+        return Correspondences(pixels.astype(np.float32), points.astype(np.float32), scores.astype(np.float32),
+                               extras)
 
 
 class RandomMatcher(Matcher):
