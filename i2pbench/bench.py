@@ -53,3 +53,41 @@ def bench_synthetic(frames: int, repeats: int, workers: int, console) -> dict:
     med = statistics.median(rates)
     console.print(f"[bold]synthetic rendering, 640x480, {workers} workers: median {med:.1f} frames/s[/]")
     return {"frames_per_s": med}
+
+
+def bench_harness(data: Path, outlier_ratio: float, repeats: int, threads: int, console) -> dict:
+    """Per pair: load (image, depth, cloud), pixel-point ground truth, OpenCV PnP-RANSAC and metrics,
+    for oracle correspondences with ``outlier_ratio`` outliers. Medians over pairs and repeats."""
+    import cv2
+    import numpy as np
+
+    from i2pbench_matchers.baselines import OracleMatcher
+
+    from .evaluate import eval_settings, evaluate_pair
+    from .groundtruth import pixel_point_mutual
+    from .loader import PreparedPairs
+
+    cv2.setNumThreads(threads)
+    pairs = PreparedPairs(data, "test")
+    s = eval_settings(pairs.protocol, "opencv", 1)
+    oracle = OracleMatcher(outlier_ratio=outlier_ratio).setup("cpu")
+    corrs = [oracle.match(*pairs.load(k)) for k in range(len(pairs))]  # the matcher, outside the timing
+    parts = {"load": [], "ground_truth": [], "pnp_and_metrics": [], "total": []}
+    for _ in range(repeats):
+        for k, corr in enumerate(corrs):
+            t0 = time.perf_counter()
+            pair, target = pairs.load(k)
+            t1 = time.perf_counter()
+            pixel_point_mutual(target.depth, pair.points, pair.intrinsics, target.cam_from_cloud)
+            t2 = time.perf_counter()
+            evaluate_pair(corr, pair, target, s)
+            t3 = time.perf_counter()
+            for key, v in (("load", t1 - t0), ("ground_truth", t2 - t1), ("pnp_and_metrics", t3 - t2),
+                           ("total", t3 - t0)):
+                parts[key].append(v)
+    med = {k: 1000 * statistics.median(v) for k, v in parts.items()}
+    console.print(f"[bold]harness per pair ({len(pairs)} pairs x {repeats}, oracle {outlier_ratio:.0%} outliers, "
+                  f"{threads} threads): median total {med['total']:.1f} ms[/] (load {med['load']:.1f} ms, ground truth "
+                  f"{med['ground_truth']:.1f} ms, PnP + metrics {med['pnp_and_metrics']:.1f} ms; "
+                  f"{np.median([len(c) for c in corrs]):.0f} correspondences)")
+    return med

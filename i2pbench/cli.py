@@ -283,6 +283,42 @@ def evaluate_cmd(
     _print_eval(evaluate(run, solver=solver, ransac_seeds=ransac_seeds))
 
 
+@app.command("report")
+def report_cmd(
+    results: list[str] = typer.Option(..., help="result folder (eval --out, run or eval folder), optionally DIR:LABEL; repeatable"),
+    out: Path = typer.Option(Path("reports/latest"), help="folder for the .tex tables and .png figures"),
+    reported: bool = typer.Option(False, help="add the published reference rows (7scenes / rgbdv2 protocols only)"),
+    figures: bool = typer.Option(True, help="also draw the figures"),
+):
+    """LaTeX tables (Tables 1, 2, 3, 7, 9 layouts) and figures from evaluated runs."""
+    from .report import ReportError, write_report
+
+    parsed = []
+    for item in results:
+        path, _, label = item.partition(":") if ":" in item and not Path(item).exists() else (item, "", "")
+        parsed.append((Path(path), label or None))
+    try:
+        written = write_report(parsed, out, reported=reported, figures=figures)
+    except ReportError as exc:
+        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        raise typer.Exit(2) from None
+    for p in written:
+        console.print(f"wrote {p}")
+
+
+@bench_app.command("harness")
+def bench_harness_cmd(
+    data: Path = typer.Option(..., help="prepared folder (e.g. the 7scenes-mini one)"),
+    outlier_ratio: float = typer.Option(0.5, help="oracle outlier ratio"),
+    repeats: int = typer.Option(3, help="passes over the pairs; medians are reported"),
+    threads: int = typer.Option(2, help="torch/OpenCV threads"),
+):
+    """Harness time per pair beside the matcher: load + ground truth + PnP + metrics (oracle input)."""
+    from .bench import bench_harness
+
+    bench_harness(data, outlier_ratio, repeats, threads, console)
+
+
 @bench_app.command("prepare")
 def bench_prepare(
     raw: Path = typer.Option(..., help="raw 7-Scenes-layout root"),

@@ -1,0 +1,64 @@
+"""Reports from two oracle runs: LaTeX that compiles, figures, and the protocol guard."""
+
+import json
+import shutil
+import subprocess
+
+import pytest
+
+from i2pbench.evaluate import evaluate
+from i2pbench.predict import predict
+from i2pbench.report import ReportError, write_report
+
+
+@pytest.fixture(scope="module")
+def two_runs(tiny_synthetic, tmp_path_factory):
+    data = tiny_synthetic[2].out
+    root = tmp_path_factory.mktemp("runs")
+    for name, params in (("exact", {}), ("outliers", {"outlier_ratio": 0.7})):
+        for occ in (0.0, 0.4):
+            run = predict(data, "oracle", root / name / f"occlusion-{occ:.2f}", params=params, occlusion=occ,
+                          show_progress=False)
+            evaluate(run, show_progress=False)
+    return root
+
+
+def test_tables_and_figures(two_runs, tmp_path):
+    written = write_report([(two_runs / "exact", None), (two_runs / "outliers", "oracle 70% outliers")], tmp_path)
+    names = {p.name for p in written}
+    assert {"table1_per_scene.tex", "table2_summary.tex", "table3_comparison.tex", "table7_occlusion.tex",
+            "table9_efficiency.tex", "occlusion.png", "rre_rte_cdf.png"} <= names
+    assert any(n.startswith("correspondences_") for n in names)
+    t7 = (tmp_path / "table7_occlusion.tex").read_text()
+    assert r"\toprule" in t7 and "0.4" in t7 and "oracle 70\\% outliers" in t7 and r"$\dagger$" in t7
+    for p in written:
+        if p.suffix == ".png":
+            assert p.read_bytes()[:4] == b"\x89PNG"
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex not installed (apt-get install texlive-latex-recommended)")
+    doc = tmp_path / "all.tex"
+    doc.write_text("\\documentclass{article}\\usepackage{booktabs}\\begin{document}\n"
+                   + "".join(f"\\input{{{p.stem}}}\n" for p in written if p.suffix == ".tex") + "\\end{document}\n")
+    res = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", doc.name], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout[-2000:]
+
+
+def test_bold_marks_the_best_non_oracle_value(two_runs, tmp_path):
+    from i2pbench.report import _table
+
+    text = _table("c", "l", ["IR"], [("a", [10.0], False), ("b", [20.0], False), ("oracle", [99.0], True)],
+                  ["max"], [1])
+    assert r"\textbf{20.0}" in text and r"\textbf{99.0}" not in text
+
+
+def test_mixed_protocol_versions_are_refused(two_runs, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(two_runs / "exact", other)
+    for s in other.rglob("summary.json"):
+        d = json.loads(s.read_text())
+        if "protocol" in d and "settings" in d:
+            d["protocol"]["version"] = "9.9"
+            s.write_text(json.dumps(d))
+    with pytest.raises(ReportError, match="different protocols"):
+        write_report([(two_runs / "exact", None), (other, "other")], tmp_path / "out", figures=False)
