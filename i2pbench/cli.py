@@ -197,6 +197,10 @@ def _print_eval(ev_dir: Path) -> None:
             table.add_row(f"[bold]{label}", str(s["pairs"]), fmt(v["ir"]), fmt(v["fmr"]), fmt(v["rr"]),
                           fmt(v["rre_deg"], 1), fmt(v["rte_m"]))
     console.print(table)
+    seeds = s.get("rr_over_ransac_seeds")
+    if seeds and len(seeds["per_seed"]) > 1:
+        console.print(f"RR over {len(seeds['per_seed'])} RANSAC input orders: {100 * seeds['mean']:.1f} "
+                      f"+- {100 * seeds['std']:.1f} %")
     bad = {k: v for k, v in s["status"].items() if k != "ok"}
     if bad:
         console.print(f"[yellow]pairs without a usable prediction:[/] {bad} (counted as not registered)")

@@ -84,6 +84,7 @@ def evaluate_pair(corr, pair, target, s: dict, protocol=None) -> dict:
             rte.append(translation_error_m(target.cam_from_cloud[:3, 3], pose.cam_from_cloud[:3, 3]))
     row.update({
         "rr": float(np.mean(registered)), "rr_std": float(np.std(registered)),
+        "rr_by_seed": " ".join(str(int(v)) for v in registered),
         "rre_deg": float(np.mean(rre)) if rre else np.nan, "rte_m": float(np.mean(rte)) if rte else np.nan,
         "rmse_m": float(np.median(rmse)) if rmse else np.nan,
         "pnp_failures": len(fails), "pnp_failure": fails[0] if fails else "",
@@ -157,7 +158,7 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
                         "matcher_time_s": pinfo["time_s"], "peak_mem_mb": pinfo["peak_mem_mb"]}
             else:
                 row |= {"status": status, "n_corr": 0, "ir": 0.0, "fmr": 0.0, "pir": 0.0, "pmr": 0.0, "rr": 0.0,
-                        "rr_std": 0.0,
+                        "rr_std": 0.0, "rr_by_seed": " ".join(["0"] * max(1, s["ransac_seeds"])),
                         "rre_deg": np.nan, "rte_m": np.nan, "rmse_m": np.nan, "pnp_failures": 0,
                         "pnp_failure": "", "matcher_time_s": np.nan, "peak_mem_mb": np.nan}
             row["harness_time_s"] = time.perf_counter() - t0
@@ -174,6 +175,13 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
         "peak_mem_mb_max": float(df["peak_mem_mb"].max()) if df["peak_mem_mb"].notna().any() else None,
         "harness_time_s_median": float(df["harness_time_s"].median()),
     } | (_aggregate(df) if len(df) else {})
+    if len(df):
+        # RR of each RANSAC repeat (mean over scenes), then its mean and spread across repeats
+        seeds = np.array([[int(x) for x in str(v).split()] for v in df["rr_by_seed"]], float)
+        per_seed = [float(np.mean([seeds[(df["scene"] == sc).to_numpy(), k].mean() for sc in df["scene"].unique()]))
+                    for k in range(seeds.shape[1])]
+        summary["rr_over_ransac_seeds"] = {"per_seed": per_seed, "mean": float(np.mean(per_seed)),
+                                           "std": float(np.std(per_seed))}
     atomic_write_json(out / "summary.json", summary)
     atomic_write_json(out / "eval.json", s)
     return out

@@ -34,12 +34,25 @@ def pixel_point_mutual(
         return np.zeros((0, 2), np.int64), np.zeros((0,), np.int64)
     cloud = transform_points(cam_from_cloud, np.asarray(points, np.float64))
     img64 = img_pts.astype(np.float64)
-    d_ip, nn_ip = cKDTree(cloud).query(img64)          # pixel -> nearest point
-    _, nn_pi = cKDTree(img64).query(cloud)              # point -> nearest pixel
-    i = np.arange(len(img64))
-    mutual = nn_pi[nn_ip] == i
-    keep = mutual & (d_ip < radius_3d_m)
-    i, j = i[keep], nn_ip[keep]
+    # Every mutual pair (i, j) has i = nearest pixel of j, so it is enough to query the N cloud
+    # points against the pixels and then only those candidate pixels against the cloud, instead of
+    # all ~300k pixels. Both queries are bounded by the 3D radius: a kept pair is closer than it, so
+    # a bounded search finds the same nearest neighbours for every pair that can be kept, and far
+    # (invisible) points stop early. Same pairs as the plain mutual test, several times faster.
+    # pixels outside the cloud's bounding box grown by the radius can be in no kept pair
+    lo, hi = cloud.min(0) - radius_3d_m, cloud.max(0) + radius_3d_m
+    inside = np.flatnonzero(np.all((img64 >= lo) & (img64 <= hi), axis=1))
+    img64, pix_rc = img64[inside], pix_rc[inside]
+    d_pi, nn_pi = cKDTree(img64, leafsize=32, balanced_tree=False, compact_nodes=False).query(
+        cloud, distance_upper_bound=radius_3d_m, workers=-1)                      # point -> pixel
+    near = np.isfinite(d_pi)
+    cand = np.unique(nn_pi[near])
+    d_c, nn_c = cKDTree(cloud).query(img64[cand], distance_upper_bound=radius_3d_m, workers=-1)  # pixel -> point
+    found = np.isfinite(d_c)
+    cand, d_c, nn_c = cand[found], d_c[found], nn_c[found]
+    mutual = near[nn_c] & (nn_pi[nn_c] == cand)
+    keep = mutual & (d_c < radius_3d_m)
+    i, j = cand[keep], nn_c[keep]
     proj, front = project_points(cloud[j], intrinsics)
     proj_rc = np.trunc(proj[:, ::-1])                    # (row, col), truncated toward zero
     dist2d = np.linalg.norm(pix_rc[i] - proj_rc, axis=1)

@@ -88,3 +88,27 @@ def test_ransac_seeds_shuffle_input_order():
     s = dict(S, ransac_seeds=3)
     row = evaluate_pair(c, pair, target, s)
     assert row["rr"] == 1.0 and row["rr_std"] == 0.0
+
+
+def test_mutual_ground_truth_equals_the_plain_definition():
+    """The bounded, point-first search gives exactly the pairs of the textbook mutual-NN test."""
+    from scipy.spatial import cKDTree
+
+    from i2pbench.geometry import backproject_depth, project_points, transform_points
+    from i2pbench.groundtruth import pixel_point_mutual
+
+    pair, target, _ = box_scene(known_transform(), stride=5)
+    rng = np.random.default_rng(0)
+    pts = pair.points + rng.normal(0, 0.01, pair.points.shape).astype(np.float32)  # noisy, not on pixels
+    pts = np.concatenate([pts, rng.uniform(-3, 3, (500, 3)).astype(np.float32)])  # and far-away points
+    rc, idx = pixel_point_mutual(target.depth, pts, K, target.cam_from_cloud)
+    img, prc = backproject_depth(target.depth, K)
+    cloud = transform_points(target.cam_from_cloud, pts.astype(np.float64))
+    d, a = cKDTree(cloud).query(img.astype(np.float64))
+    _, b = cKDTree(img.astype(np.float64)).query(cloud)
+    i = np.flatnonzero((b[a] == np.arange(len(img))) & (d < 0.0375))
+    proj, _ = project_points(cloud[a[i]], K)
+    ok = np.linalg.norm(prc[i] - np.trunc(proj[:, ::-1]), axis=1) < 8
+    want = set(zip(prc[i][ok, 0].tolist(), prc[i][ok, 1].tolist(), a[i][ok].tolist()))
+    got = set(zip(rc[:, 0].tolist(), rc[:, 1].tolist(), idx.tolist()))
+    assert len(want) > 1000 and got == want
