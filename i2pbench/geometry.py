@@ -34,10 +34,12 @@ def backproject_depth(
         points: (N, 3) float32 camera-frame points in metres.
         pixels_rc: (N, 2) int64 (row, col) of each point.
     """
+    rows, cols = pixel_grid(depth_m.shape[0], depth_m.shape[1], stride)
     z = depth_m[::stride, ::stride]
-    r, c = np.nonzero(z > 0)
-    zv = z[r, c].astype(np.float32)
-    r, c = r * stride, c * stride
+    valid = z > 0
+    r = rows[valid]
+    c = cols[valid]
+    zv = z[valid].astype(np.float32)
     x = (c.astype(np.float32) - np.float32(intrinsics.cx)) * zv / np.float32(intrinsics.fx)
     y = (r.astype(np.float32) - np.float32(intrinsics.cy)) * zv / np.float32(intrinsics.fy)
     return np.stack([x, y, zv], axis=1), np.stack([r, c], axis=1).astype(np.int64)

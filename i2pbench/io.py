@@ -57,19 +57,20 @@ def _check_complete(data: bytes, path: Path, reason: str) -> None:
         raise FrameError(reason, path, "not a PNG or JPEG file")
 
 
-def read_color(path: str | os.PathLike) -> np.ndarray:
-    """Read a colour image.
-
-    Returns:
-        (H, W, 3) uint8 RGB.
-    """
+def _decode(path: str | os.PathLike, kind: str, flags: int) -> np.ndarray:
+    """Read, check for truncation and decode an image file; ``kind`` is ``color`` or ``depth``."""
     path = Path(path)
-    data = _read_bytes(path, "missing_color")
-    _check_complete(data, path, "unreadable_color")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    data = _read_bytes(path, f"missing_{kind}")
+    _check_complete(data, path, f"unreadable_{kind}")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if img is None:
-        raise FrameError("unreadable_color", path, "decoder failed")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        raise FrameError(f"unreadable_{kind}", path, "decoder failed")
+    return img
+
+
+def read_color(path: str | os.PathLike) -> np.ndarray:
+    """Read a colour image (PNG or JPEG). Returns (H, W, 3) uint8 RGB."""
+    return cv2.cvtColor(_decode(path, "color", cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def read_depth_raw(path: str | os.PathLike) -> np.ndarray:
@@ -78,12 +79,7 @@ def read_depth_raw(path: str | os.PathLike) -> np.ndarray:
     Returns:
         (H, W) uint16 depth in the file's units (millimetres for 7-Scenes and RGB-D V2).
     """
-    path = Path(path)
-    data = _read_bytes(path, "missing_depth")
-    _check_complete(data, path, "unreadable_depth")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise FrameError("unreadable_depth", path, "decoder failed")
+    img = _decode(path, "depth", cv2.IMREAD_UNCHANGED)
     if img.ndim != 2 or img.dtype != np.uint16:
         raise FrameError("unreadable_depth", path, f"expected single-channel uint16, got {img.dtype} {img.shape}")
     return img
