@@ -253,7 +253,7 @@ def eval_cmd(
             predict(data, matcher, run_dir, params=_parse_params(param), split=split, occlusion=level,
                     checkpoint=str(checkpoint) if checkpoint else None, device=device, overwrite=overwrite,
                     fail_fast=fail_fast, shard=(i, n))
-        except (UnknownMatcherError, RunConfigMismatch, FileNotFoundError) as exc:
+        except (UnknownMatcherError, RunConfigMismatch, FileNotFoundError, ValueError) as exc:
             console.print(f"[red]error:[/] {exc}", soft_wrap=True)
             raise typer.Exit(2) from None
         if n > 1:

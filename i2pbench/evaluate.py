@@ -164,6 +164,8 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
             row["harness_time_s"] = time.perf_counter() - t0
             rows.append(row)
             progress.advance(task)
+    if not rows:
+        raise ValueError(f"{cfg['data']}: split {cfg['split']!r} has no pairs; nothing to evaluate")
     df = pd.DataFrame(rows)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.csv", df.to_csv(index=False))

@@ -40,6 +40,10 @@ class RunConfigMismatch(Exception):
     """The run folder holds predictions made with another configuration."""
 
 
+class EmptySplitError(ValueError):
+    """The requested split of the prepared folder has no pairs."""
+
+
 def file_sha256(path: str | Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
@@ -146,6 +150,8 @@ def predict(
     out = Path(out)
     params = dict(params or {})
     pairs = PreparedPairs(data, split, occlusion)
+    if len(pairs) == 0:
+        raise EmptySplitError(f"{data}: split {split!r} has no pairs (see its summary.json); nothing to predict")
     if isinstance(matcher, str):
         m = create_matcher(matcher, **(params | ({"checkpoint": checkpoint} if checkpoint else {})))
     else:
