@@ -46,7 +46,7 @@ def bench_synthetic(frames: int, repeats: int, workers: int, console) -> dict:
     for i in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            stats = render_dataset(Path(tmp) / "raw", dataclasses.replace(cfg, seed=i), workers=workers)
+            render_dataset(Path(tmp) / "raw", dataclasses.replace(cfg, seed=i), workers=workers)
             wall = time.perf_counter() - t0
         rates.append(frames / wall)
         console.print(f"run {i + 1}: {frames} frames in {wall:.2f} s = {frames / wall:.1f} frames/s")

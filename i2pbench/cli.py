@@ -111,7 +111,7 @@ def prepare_synthetic(
     stats = render_dataset(raw, cfg, workers=workers)
     console.print(f"rendered {stats['frames']} frames ({stats['rendered']} new) in {stats['seconds']:.1f} s "
                   f"-> {raw}")
-    result = _run_prepare(raw, out, "synthetic", workers, export_matr_metadata)
+    _run_prepare(raw, out, "synthetic", workers, export_matr_metadata)
     if figures is not None:
         from .figures import contact_sheet
 

@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import backproject_depth, invert_rigid, transform_points
-from .types import Intrinsics
+from .geometry import invert_rigid, transform_points
 
 
 class FragmentIndex:
@@ -50,12 +49,3 @@ class FragmentIndex:
             return None
         dist, _ = self.tree.query(q[inside], k=1, distance_upper_bound=radius_m)
         return float(np.count_nonzero(np.isfinite(dist)) / len(q))
-
-
-def image_overlap(
-    depth_m: np.ndarray, intrinsics: Intrinsics, fragment_points: np.ndarray, cam_from_cloud: np.ndarray,
-    radius_m: float = 0.0375, pixel_stride: int = 1,
-) -> float:
-    """One-shot overlap of an image (its depth map) with a fragment; see module docstring."""
-    pts, _ = backproject_depth(depth_m, intrinsics, pixel_stride)
-    return FragmentIndex(fragment_points).overlap(pts, cam_from_cloud, radius_m) or 0.0

@@ -95,40 +95,6 @@ def point_patches(points: np.ndarray, nodes: np.ndarray, num_points_in_patch: in
     return PointPatches(p2n.astype(np.int64), sizes, sizes > min_points, knn, knn != n)
 
 
-@dataclass
-class ImagePatchLevel:
-    """One image level: ``n`` patches of ``P`` stride-sampled pixels each.
-
-    Attributes:
-        offset: global index of this level's first node.
-        pixels_hw: (n, P, 2) int64 (row, col). points: (n, P, 3) float64 back-projected (camera frame).
-        valid: (n, P) bool, depth > 0.
-    """
-
-    offset: int
-    pixels_hw: np.ndarray
-    points: np.ndarray
-    valid: np.ndarray
-
-
-def image_patches(depth_m: np.ndarray, intrinsics: Intrinsics, grid_hw: tuple[int, int] = (24, 32),
-                  num_levels: int = 3, stride: int = 2) -> list[ImagePatchLevel]:
-    h, w = depth_m.shape
-    levels, offset = [], 0
-    for lvl in range(num_levels):
-        gh, gw = grid_hw[0] // 2 ** lvl, grid_hw[1] // 2 ** lvl
-        ph, pw = h // gh, w // gw
-        r_in, c_in = np.meshgrid(np.arange(0, ph, stride), np.arange(0, pw, stride), indexing="ij")
-        rows = (np.arange(gh)[:, None, None, None] * ph + r_in[None, None]).repeat(gw, 1)
-        cols = (np.arange(gw)[None, :, None, None] * pw + c_in[None, None]).repeat(gh, 0)
-        rows, cols = rows.reshape(gh * gw, -1), cols.reshape(gh * gw, -1)
-        z = depth_m[rows, cols].astype(np.float64)
-        pts = np.stack([(cols - intrinsics.cx) * z / intrinsics.fx, (rows - intrinsics.cy) * z / intrinsics.fy, z], -1)
-        levels.append(ImagePatchLevel(offset, np.stack([rows, cols], -1), pts, z > 0))
-        offset += gh * gw
-    return levels
-
-
 def _nearest_per_group(query: np.ndarray, support: np.ndarray, dist: np.ndarray, group: np.ndarray):
     """For flattened (query, support, distance, group) neighbour pairs, keep the nearest support
     of every (query, group). Returns the kept (query, support, group) arrays."""
@@ -171,8 +137,9 @@ def patch_ground_truth(
     """
     h, w = depth_m.shape
     gh, gw = grid_hw
-    if h % gh or w % gw or (h // gh) % (stride * 2 ** (num_levels - 1)) and False:
-        raise ValueError(f"image {h}x{w} is not divisible by the grid {gh}x{gw}")
+    top = 2 ** (num_levels - 1)
+    if h % gh or w % gw or gh % top or gw % top:
+        raise ValueError(f"image {h}x{w} with grid {gh}x{gw} does not give {num_levels} whole patch levels")
     ph, pw = h // gh, w // gw
     pp = point_patches(points, nodes, num_points_in_patch, min_points)
     n_nodes = len(nodes)

@@ -1,6 +1,5 @@
 """prepare on tiny datasets built from the format fixture: bad frames, resume, determinism, layouts."""
 
-import json
 import pickle
 
 import numpy as np

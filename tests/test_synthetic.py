@@ -1,14 +1,12 @@
 """The synthetic benchmark: rendered in the 7-Scenes layout, prepared by the same adapter."""
 
-import json
 
 import numpy as np
 import pytest
 
 from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
 from i2pbench.io import read_depth_raw, read_pose
-from i2pbench.prepare import prepare, read_pairs
-from i2pbench.protocol import load_protocol
+from i2pbench.prepare import read_pairs
 
 TINY = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
 
