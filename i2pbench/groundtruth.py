@@ -39,10 +39,6 @@ def pixel_point_mutual(
     # all ~300k pixels. Both queries are bounded by the 3D radius: a kept pair is closer than it, so
     # a bounded search finds the same nearest neighbours for every pair that can be kept, and far
     # (invisible) points stop early. Same pairs as the plain mutual test, several times faster.
-    # pixels outside the cloud's bounding box grown by the radius can be in no kept pair
-    lo, hi = cloud.min(0) - radius_3d_m, cloud.max(0) + radius_3d_m
-    inside = np.flatnonzero(np.all((img64 >= lo) & (img64 <= hi), axis=1))
-    img64, pix_rc = img64[inside], pix_rc[inside]
     d_pi, nn_pi = cKDTree(img64, leafsize=32, balanced_tree=False, compact_nodes=False).query(
         cloud, distance_upper_bound=radius_3d_m, workers=-1)                      # point -> pixel
     near = np.isfinite(d_pi)
