@@ -19,33 +19,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import transform_points
+from .pyramid import subsample_levels
 from .types import Intrinsics
 
 
-def grid_subsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Voxel barycentres with the grid origin at ``floor(min / voxel) * voxel`` (the reference's op).
-
-    The output order is by voxel key (the reference's hash-map order cannot be reproduced).
-    """
-    p = np.asarray(points, np.float64)
-    if len(p) == 0:
-        return np.zeros((0, 3), np.float32)
-    origin = np.floor(p.min(0) / voxel_size) * voxel_size
-    keys = np.floor((p - origin) / voxel_size).astype(np.int64)
-    span = keys.max(0) + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-    uniq, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
-    out = np.stack([np.bincount(inv, weights=p[:, a], minlength=len(uniq)) for a in range(3)], 1) / counts[:, None]
-    return out.astype(np.float32)
-
-
 def point_nodes(points: np.ndarray, base_voxel_m: float = 0.025, num_stages: int = 4) -> list[np.ndarray]:
-    """The KPConv graph pyramid's point levels: level 0 = the input, level i = grid subsampling of
-    level i-1 at ``base_voxel_m * 2^i`` (5, 10, 20 cm). The last level is the coarse node set."""
-    levels = [np.asarray(points, np.float32)]
-    for i in range(1, num_stages):
-        levels.append(grid_subsample(levels[-1], base_voxel_m * 2 ** i))
-    return levels
+    """The KPConv pyramid's point levels (see :mod:`i2pbench.pyramid`); the last is the coarse node set."""
+    return subsample_levels(points, num_stages, base_voxel_m)
 
 
 @dataclass
