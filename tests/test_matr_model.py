@@ -1,7 +1,6 @@
 """The assembled teacher: reference state dicts load strictly, features equal the fixture."""
 
 import numpy as np
-import pytest
 import torch
 
 from i2pbench_matchers.matr.model import MATR, PRESETS
