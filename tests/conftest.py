@@ -64,3 +64,26 @@ def real_mini(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("mini") / "out"
     return prepare(need(REDKITCHEN), out, load_protocol("7scenes-mini"), workers=2, show_progress=False)
+
+
+MATR_FIXTURE = SHARED / "fixtures" / "matr-reference"
+
+
+@pytest.fixture(scope="session")
+def matr_fixture():
+    """(state_dict, input.npz, outputs.npz) of the reference 2D3D-MATR fixture; skips without it."""
+    import numpy as np
+    import torch
+
+    need(MATR_FIXTURE / "state_dict.pt")
+    sd = torch.load(MATR_FIXTURE / "state_dict.pt", map_location="cpu")
+    return sd.get("model", sd), np.load(MATR_FIXTURE / "input.npz"), np.load(MATR_FIXTURE / "outputs.npz")
+
+
+def as_tensor(x):
+    """numpy -> torch, int32 index tables widened to int64 (torch indexing wants long)."""
+    import numpy as np
+    import torch
+
+    x = np.asarray(x)
+    return torch.from_numpy(x.astype(np.int64) if x.dtype == np.int32 else x)

@@ -7,16 +7,9 @@ import torch.nn.functional as F
 
 from i2pbench_matchers.matr.fusion import CrossModalFusionModule, fourier_embedding
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
-
-
 @pytest.fixture(scope="module")
-def fix():
-    need(FIX / "state_dict.pt")
-    sd = torch.load(FIX / "state_dict.pt", map_location="cpu")
-    return sd.get("model", sd), np.load(FIX / "outputs.npz")
+def fix(matr_fixture):
+    return matr_fixture[0], matr_fixture[2]
 
 
 def t(x):

@@ -7,16 +7,9 @@ import torch
 from i2pbench_matchers.matr.image_backbone import FeaturePyramid, ImageBackbone
 from i2pbench_matchers.matr.layers import group_count
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
-
-
 @pytest.fixture(scope="module")
-def fix():
-    need(FIX / "state_dict.pt")
-    sd = torch.load(FIX / "state_dict.pt", map_location="cpu")
-    return sd.get("model", sd), np.load(FIX / "input.npz"), np.load(FIX / "outputs.npz")
+def fix(matr_fixture):
+    return matr_fixture
 
 
 def sub_state(sd, prefix):

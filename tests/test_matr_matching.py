@@ -1,24 +1,16 @@
 """Coarse and fine matching against the reference fixture (README sections 4.6 and 4.8)."""
 
-import numpy as np
 import torch
 
 from i2pbench.patches import point_patches
 from i2pbench_matchers.matr.matching import coarse_matching, fine_matching, image_patch_pixels
 from i2pbench_matchers.matr.model import MATR, PRESETS
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
+from conftest import as_tensor as _t
 
 
-def _t(x):
-    x = np.asarray(x)
-    return torch.from_numpy(x.astype(np.int64) if x.dtype == np.int32 else x)
-
-
-def test_coarse_matching_equals_the_reference():
-    out = np.load(need(FIX / "outputs.npz"))
+def test_coarse_matching_equals_the_reference(matr_fixture):
+    out = matr_fixture[2]
     i, p, s = coarse_matching(_t(out["img_feats_c"]), _t(out["pcd_feats_c"]), _t(out["img_node_masks"]),
                               _t(out["pcd_node_masks"]), k=5, threshold=0.85, num_correspondences=96)
     # no pair reaches 0.85 here, so this exercises the fall-back to the 96 closest mutual pairs
@@ -32,12 +24,10 @@ def test_image_patch_pixels_layout():
     assert pix[0][33, :3].tolist() == [20 * 640 + 20, 20 * 640 + 22, 20 * 640 + 24]  # node r*32+c = 1*32+1
 
 
-def test_fine_matching_equals_the_reference():
-    need(FIX / "state_dict.pt")
-    sd = torch.load(FIX / "state_dict.pt", map_location="cpu")
-    inp, out = np.load(FIX / "input.npz"), np.load(FIX / "outputs.npz")
+def test_fine_matching_equals_the_reference(matr_fixture):
+    sd, inp, out = matr_fixture
     model = MATR(PRESETS["fixture"])
-    model.load_state_dict(sd.get("model", sd), strict=True)
+    model.load_state_dict(sd, strict=True)
     with torch.no_grad():
         f = model.eval().encode(_t(inp["image"]), _t(inp["feats"]), [_t(out[f"gp_points_{i}"]) for i in range(4)],
                                 [_t(out[f"gp_neighbors_{i}"]) for i in range(4)],

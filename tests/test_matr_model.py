@@ -1,18 +1,12 @@
 """The assembled teacher: reference state dicts load strictly, features equal the fixture."""
 
-import numpy as np
 import torch
 
 from i2pbench_matchers.matr.model import MATR, PRESETS
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
-
-
-def _tensor(x):
-    x = np.asarray(x)
-    return torch.from_numpy(x.astype(np.int64) if x.dtype == np.int32 else x)
+from conftest import MATR_FIXTURE as FIX
+from conftest import as_tensor as _tensor
+from conftest import need
 
 
 def test_paper_preset_has_the_reference_keys_and_shapes():
@@ -28,11 +22,8 @@ def test_paper_preset_has_the_reference_keys_and_shapes():
     assert 30e6 < n < 32e6  # "about 31 M" (118.6 MB fp32 in the TeaMatch paper)
 
 
-def test_fixture_model_features_equal_the_reference():
-    need(FIX / "state_dict.pt")
-    sd = torch.load(FIX / "state_dict.pt", map_location="cpu")
-    sd = sd.get("model", sd)
-    inp, out = np.load(FIX / "input.npz"), np.load(FIX / "outputs.npz")
+def test_fixture_model_features_equal_the_reference(matr_fixture):
+    sd, inp, out = matr_fixture
     model = MATR(PRESETS["fixture"])
     model.load_state_dict(sd, strict=True)
     with torch.no_grad():

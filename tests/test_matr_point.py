@@ -1,27 +1,16 @@
 """The teacher's KPConv-FPN point backbone against the reference fixture (strict loading, stored pyramid)."""
 
-import numpy as np
 import pytest
 import torch
 
 from i2pbench.pyramid import build_pyramid
 from i2pbench_matchers.matr.point_backbone import KERNEL_15, PointBackbone, kernel_points, knn_interpolate
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
-
+from conftest import as_tensor
 
 @pytest.fixture(scope="module")
-def fix():
-    need(FIX / "state_dict.pt")
-    sd = torch.load(FIX / "state_dict.pt", map_location="cpu")
-    return sd.get("model", sd), np.load(FIX / "input.npz"), np.load(FIX / "outputs.npz")
-
-
-def _tensor(x):
-    x = np.asarray(x)
-    return torch.from_numpy(x.astype(np.int64) if x.dtype == np.int32 else x)
+def fix(matr_fixture):
+    return matr_fixture
 
 
 def _model(sd):
@@ -32,20 +21,20 @@ def _model(sd):
 
 def _check(out, ref, tol=1e-5):
     # tolerance: the fixture's own 1-vs-2-thread noise reaches 6.2e-6 on these maps
-    assert (out[3] - _tensor(ref["pcd_backbone_3"])).abs().max() < tol
+    assert (out[3] - as_tensor(ref["pcd_backbone_3"])).abs().max() < tol
     for lvl in (0, 1, 2):
         rows = ref[f"pcd_backbone_{lvl}_sample_rows"]
-        assert (out[lvl][rows] - _tensor(ref[f"pcd_backbone_{lvl}_samples"])).abs().max() < tol
+        assert (out[lvl][rows] - as_tensor(ref[f"pcd_backbone_{lvl}_samples"])).abs().max() < tol
 
 
 def test_point_backbone_equals_the_reference(fix):
     sd, inp, out = fix
-    p = [_tensor(out[f"gp_points_{i}"]) for i in range(4)]
-    nb = [_tensor(out[f"gp_neighbors_{i}"]) for i in range(4)]
-    sub = [_tensor(out[f"gp_subsampling_{i}"]) for i in range(3)]
-    up = [_tensor(out[f"gp_upsampling_{i}"]) for i in range(3)]
+    p = [as_tensor(out[f"gp_points_{i}"]) for i in range(4)]
+    nb = [as_tensor(out[f"gp_neighbors_{i}"]) for i in range(4)]
+    sub = [as_tensor(out[f"gp_subsampling_{i}"]) for i in range(3)]
+    up = [as_tensor(out[f"gp_upsampling_{i}"]) for i in range(3)]
     with torch.no_grad():
-        _check(_model(sd)(_tensor(inp["feats"]), p, nb, sub, up), out)
+        _check(_model(sd)(as_tensor(inp["feats"]), p, nb, sub, up), out)
 
 
 def test_point_backbone_with_our_own_neighbour_tables(fix):
@@ -54,8 +43,8 @@ def test_point_backbone_with_our_own_neighbour_tables(fix):
     levels = [out[f"gp_points_{i}"] for i in range(4)]
     gp = build_pyramid(inp["points"], inp["neighbor_limits"].tolist(), levels=levels)
     with torch.no_grad():
-        res = _model(sd)(_tensor(inp["feats"]), [_tensor(x) for x in levels], [_tensor(x) for x in gp.neighbors],
-                         [_tensor(x) for x in gp.subsampling], [_tensor(x) for x in gp.upsampling])
+        res = _model(sd)(as_tensor(inp["feats"]), [as_tensor(x) for x in levels], [as_tensor(x) for x in gp.neighbors],
+                         [as_tensor(x) for x in gp.subsampling], [as_tensor(x) for x in gp.upsampling])
     _check(res, out)
 
 

@@ -6,15 +6,9 @@ import pytest
 from i2pbench.patches import patch_ground_truth, point_nodes, point_patches
 from i2pbench.types import Intrinsics
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
-
-
 @pytest.fixture(scope="module")
-def fixture_arrays():
-    need(FIX / "input.npz")
-    return np.load(FIX / "input.npz"), np.load(FIX / "outputs.npz")
+def fixture_arrays(matr_fixture):
+    return matr_fixture[1], matr_fixture[2]
 
 
 def test_node_pyramid_sizes_match_the_reference(fixture_arrays):

@@ -5,15 +5,9 @@ import pytest
 
 from i2pbench.pyramid import build_pyramid, calibrate_neighbor_limits, radius_neighbors
 
-from conftest import SHARED, need
-
-FIX = SHARED / "fixtures" / "matr-reference"
-
-
 @pytest.fixture(scope="module")
-def fix():
-    need(FIX / "input.npz")
-    return np.load(FIX / "input.npz"), np.load(FIX / "outputs.npz")
+def fix(matr_fixture):
+    return matr_fixture[1], matr_fixture[2]
 
 
 def test_neighbour_limits_calibrate_to_the_reference(fix):
