@@ -6,7 +6,7 @@ already computes every feature the matching consumes, equal to the reference (te
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
@@ -33,7 +33,6 @@ class MATRConfig:
     base_radius_m: float = 0.0625
     base_sigma_m: float = 0.05
     grid_hw: tuple = (24, 32)
-    extra: dict = field(default_factory=dict)
 
 
 PRESETS = {
