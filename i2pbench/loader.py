@@ -59,10 +59,11 @@ class PreparedPairs:
         split: ``train``, ``val`` or ``test``.
         occlusion: occlusion ratio applied to the clouds (0 = none); the ground truth is unchanged.
         protocol: the card (default: the folder's own ``protocol.toml``).
+        depth_to_matcher: give ``Pair.depth`` (default: the card's ``input.depth_to_matcher``).
     """
 
     def __init__(self, folder: str | Path, split: str = "test", occlusion: float = 0.0,
-                 protocol: Protocol | None = None):
+                 protocol: Protocol | None = None, depth_to_matcher: bool | None = None):
         self.folder = Path(folder)
         if not (self.folder / "pairs.jsonl").is_file():
             raise FileNotFoundError(f"{self.folder}: no pairs.jsonl (run `i2pbench prepare` first)")
@@ -72,7 +73,7 @@ class PreparedPairs:
         self.rows = [r for r in read_pairs(self.folder) if r["split"] == split]
         inp = self.protocol.section("input")
         self.max_points = int(inp.get("max_points_train" if split == "train" else "max_points_test", 0) or 0)
-        self.depth_to_matcher = bool(inp.get("depth_to_matcher", False))
+        self.depth_to_matcher = bool(inp.get("depth_to_matcher", False)) if depth_to_matcher is None else depth_to_matcher
 
     def __len__(self) -> int:
         return len(self.rows)

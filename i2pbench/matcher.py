@@ -10,7 +10,9 @@ A matcher is a class registered under the ``i2pbench.matchers`` entry-point grou
         def match(self, pair: Pair) -> Correspondences: ...
 
 Matchers that need the ground truth (oracles) set ``uses_ground_truth = True``; only they are
-given the :class:`~i2pbench.types.Target`, and results mark them as oracles.
+given the :class:`~i2pbench.types.Target`, and results mark them as oracles. Matchers that read the
+query depth (2D3D-MATR masks image patches without depth, as its reference does) set
+``uses_query_depth = True``; they get ``Pair.depth`` and run.json records it.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ class Matcher:
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""
     uses_ground_truth: ClassVar[bool] = False
+    uses_query_depth: ClassVar[bool] = False
 
     def __init__(self, **params):
         self.params = dict(params)

@@ -149,13 +149,13 @@ def predict(
 
     out = Path(out)
     params = dict(params or {})
-    pairs = PreparedPairs(data, split, occlusion)
-    if len(pairs) == 0:
-        raise EmptySplitError(f"{data}: split {split!r} has no pairs (see its summary.json); nothing to predict")
     if isinstance(matcher, str):
         m = create_matcher(matcher, **(params | ({"checkpoint": checkpoint} if checkpoint else {})))
     else:
         m, params = matcher, dict(getattr(matcher, "params", {}))
+    pairs = PreparedPairs(data, split, occlusion, depth_to_matcher=True if m.uses_query_depth else None)
+    if len(pairs) == 0:
+        raise EmptySplitError(f"{data}: split {split!r} has no pairs (see its summary.json); nothing to predict")
     config = run_config(Path(data), split, occlusion, m.name, params, checkpoint, pairs.protocol)
     run_json = out / "run.json"
     if run_json.is_file():
@@ -168,6 +168,7 @@ def predict(
                 f.unlink()
     m.setup(device)
     atomic_write_json(run_json, {"config": config, "oracle": bool(m.uses_ground_truth),
+                                 "query_depth": bool(pairs.depth_to_matcher),
                                  "description": m.description, "git_revision": git_revision(),
                                  "versions": package_versions(), "device": device})
     pred_dir = out / "predictions"

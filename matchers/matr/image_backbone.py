@@ -49,8 +49,14 @@ class ImageBackbone(nn.Module):
         self.decoder1_2 = nn.Sequential(ConvBlock(b, b, 3, padding=1), _plain(b, b, 3, 1))
         self.out_proj = _plain(b, out_channels, 1)
 
-    def forward(self, x):
-        """x: (B, 1, H, W) mean-subtracted gray image. Returns the four maps, finest first."""
+    def forward(self, x, fine_stride: int = 1):
+        """x: (B, 1, H, W) mean-subtracted gray image. Returns the four maps, finest first.
+
+        ``fine_stride`` 2 computes the fine map only at even rows and columns, (B, out, H/2, W/2):
+        the last 3x3 conv runs with stride 2 (the same values as the full map at those pixels).
+        Inference needs nothing else (patches sample every second pixel), so it skips 3/4 of the
+        two costliest layers; training keeps the full map for the fine loss.
+        """
         s1 = self.encoder1(x)
         s2 = self.encoder2(s1)
         s3 = self.encoder3(s2)
@@ -61,8 +67,13 @@ class ImageBackbone(nn.Module):
         up = F.interpolate(lat3, size=s2.shape[2:], mode="bilinear", align_corners=True)
         lat2 = self.decoder2_2(self.decoder2_1(s2) + up)
         lat1 = self.decoder1_1(s1) + lat2
-        lat1 = self.decoder1_2(F.interpolate(lat1, size=x.shape[2:], mode="bilinear", align_corners=True))
-        return [self.out_proj(lat1), lat2, lat3, lat4]
+        fine = self.decoder1_2[0](F.interpolate(lat1, size=x.shape[2:], mode="bilinear", align_corners=True))
+        if fine_stride == 1:
+            fine = self.decoder1_2[1](fine)
+        else:
+            conv = self.decoder1_2[1].conv
+            fine = F.conv2d(fine, conv.weight, conv.bias, stride=fine_stride, padding=conv.padding)
+        return [self.out_proj(fine), lat2, lat3, lat4]
 
 
 class FeaturePyramid(nn.Module):

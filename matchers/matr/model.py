@@ -1,12 +1,22 @@
 """The 2D3D-MATR teacher: module container with the reference's names, presets and the feature path.
 
-Matching (coarse mutual top-k, fine mutual top-k) and training come in the next step; this module
-already computes every feature the matching consumes, equal to the reference (tests/test_matr_*).
+``MATR.encode`` computes every feature the matching (:mod:`.matching`) and the losses
+(:mod:`.losses`) consume, equal to the reference (tests/test_matr_*). Presets:
+
+- ``paper``: the published 7-Scenes model (31 M parameters, 480x640, coarse k 3 / 0.75, fine k 1);
+  ``paper-rgbdv2`` the RGB-D Scenes V2 one (coarse k 5 / 0.85, fine k 2). Official checkpoints
+  load into either with ``strict=True``.
+- ``fixture``: the small-width model of shared/fixtures/matr-reference.
+- ``cpu``: our CPU preset, trainable in minutes on 2 cores: 240x320 input (the image is
+  down-scaled by 2, see :mod:`.inputs`) with the same 24x32 coarse grid, so image patches cover
+  the same 20x20 full-resolution pixels and patch indices equal the harness's; fixture widths;
+  at most 8,000 points in training and at test (the matcher subsamples, seeded per pair, so
+  that train and test clouds have the same density for KPConv).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 
 import torch
 import torch.nn as nn
@@ -33,15 +43,58 @@ class MATRConfig:
     base_radius_m: float = 0.0625
     base_sigma_m: float = 0.05
     grid_hw: tuple = (24, 32)
+    image_hw: tuple = (480, 640)
+    base_voxel_m: float = 0.025
+    num_stages: int = 4
+    coarse_k: int = 3
+    coarse_threshold: float = 0.75
+    coarse_num_correspondences: int = 96
+    fine_k: int = 1
+    fine_threshold: float = 0.75
+    max_points_train: int = 30000
+    max_points_test: int = 0            # 0 = every point (the reference at 7-Scenes test)
+    # used when a checkpoint carries no calibrated limits (official checkpoints): our calibration,
+    # i2pbench.pyramid.calibrate_neighbor_limits over the 7scenes-mini train clouds; overridable
+    # per run with --param neighbor_limits=a,b,c,d
+    default_neighbor_limits: tuple = (49, 42, 39, 39)
+
+    def input_config(self):
+        from .inputs import InputConfig
+
+        return InputConfig(image_hw=tuple(self.image_hw), grid_hw=tuple(self.grid_hw), num_stages=self.num_stages,
+                           base_voxel_m=self.base_voxel_m, base_radius_m=self.base_radius_m)
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MATRConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown MATRConfig fields {sorted(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
+_SMALL = dict(image_init_dim=32, image_out_dim=32, point_init_dim=32, point_out_dim=32, hidden_dim=64)
 PRESETS = {
     "paper": MATRConfig(),
-    "fixture": MATRConfig(image_init_dim=32, image_out_dim=32, point_init_dim=32, point_out_dim=32, hidden_dim=64),
+    "paper-rgbdv2": MATRConfig(coarse_k=5, coarse_threshold=0.85, fine_k=2),
+    "fixture": MATRConfig(**_SMALL),
+    "cpu": MATRConfig(**_SMALL, image_hw=(240, 320), max_points_train=8000, max_points_test=8000),
 }
 
 
+def preset(name: str) -> MATRConfig:
+    if name not in PRESETS:
+        raise KeyError(f"unknown teacher preset {name!r} (presets: {', '.join(PRESETS)})")
+    return PRESETS[name]
+
+
 class MATR(nn.Module):
+    # what encode() returns that training-time add-ons (TeaMatch) may read; the teacher imports none of them
+    OUTPUTS = ("img_feats_f", "pcd_feats_f", "img_feats_c", "pcd_feats_c")
+
     def __init__(self, cfg: MATRConfig = PRESETS["paper"]):
         super().__init__()
         self.cfg = cfg
@@ -52,13 +105,18 @@ class MATR(nn.Module):
                                                   cfg.hidden_dim, cfg.num_heads, cfg.blocks)
         self.img_pyramid = FeaturePyramid(cfg.hidden_dim)
 
+    def forward(self, *inputs) -> dict[str, torch.Tensor]:
+        """Same as :meth:`encode` (so DistributedDataParallel, which hooks ``forward``, can wrap it)."""
+        return self.encode(*inputs)
+
     def encode(self, image: torch.Tensor, feats: torch.Tensor, points: list, neighbors: list, subsampling: list,
-               upsampling: list) -> dict[str, torch.Tensor]:
+               upsampling: list, fine_stride: int = 1) -> dict[str, torch.Tensor]:
         """Features of one pair.
 
         Args:
             image: (H, W) mean-subtracted gray image. feats: (N0, 1) point features (ones).
             points, neighbors, subsampling, upsampling: the graph pyramid (i2pbench.pyramid).
+            fine_stride: 2 = fine image features only at even rows / columns (inference; exact there).
 
         Returns:
             ``img_feats_f`` (H*W, Cf) and ``pcd_feats_f`` (N0, Cf) L2-normalised fine features,
@@ -66,7 +124,7 @@ class MATR(nn.Module):
             (image nodes level by level, row-major), plus the raw maps for inspection.
         """
         gh, gw = self.cfg.grid_hw
-        img_maps = self.img_backbone(image[None, None])
+        img_maps = self.img_backbone(image[None, None], fine_stride)
         pcd_maps = self.pcd_backbone(feats, points, neighbors, subsampling, upsampling)
         tokens = F.interpolate(img_maps[3], size=(gh, gw), mode="bilinear", align_corners=True)[0].flatten(1).T
         hh, ww = torch.meshgrid(torch.linspace(0, 1, gh, device=image.device),

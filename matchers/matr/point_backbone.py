@@ -9,6 +9,7 @@ int64 indices padded with the support count (see :mod:`i2pbench.pyramid`). Outpu
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 import torch.nn as nn
@@ -80,14 +81,21 @@ class KPConv(nn.Module):
 
     def forward(self, q_points, s_points, s_feats, neighbor_indices):
         """q_points (M, 3), s_points (N, 3), s_feats (N, C_in), neighbor_indices (M, H) -> (M, C_out)."""
+        m, h = neighbor_indices.shape
         pad_pts = torch.cat([s_points, torch.full_like(s_points[:1], self.INF)], 0)
-        rel = pad_pts[neighbor_indices] - q_points.unsqueeze(1)                     # (M, H, 3)
-        sq = ((rel.unsqueeze(2) - self.kernel_points) ** 2).sum(-1)                 # (M, H, K)
+        rel = gather_rows(pad_pts, neighbor_indices) - q_points.unsqueeze(1)        # (M, H, 3)
+        # per-coordinate squares summed in order: the same values as ((rel - k) ** 2).sum(-1)
+        # without the (M, H, K, 3) intermediate
+        kp = self.kernel_points
+        sq = (rel[..., 0:1] - kp[:, 0]) ** 2 + (rel[..., 1:2] - kp[:, 1]) ** 2 + (rel[..., 2:3] - kp[:, 2]) ** 2
         influence = torch.clamp(1 - torch.sqrt(sq) / self.sigma, min=0.0).transpose(1, 2)  # (M, K, H)
         pad_feats = torch.cat([s_feats, torch.zeros_like(s_feats[:1])], 0)
-        nb_feats = pad_feats[neighbor_indices]                                       # (M, H, C)
-        out = torch.einsum("mkc,kcd->md", influence @ nb_feats, self.weights)
-        count = torch.clamp((nb_feats.sum(-1) > 0).sum(-1), min=1)
+        nb_feats = gather_rows(pad_feats, neighbor_indices)                          # (M, H, C)
+        k, c, d = self.weights.shape
+        out = (influence @ nb_feats).reshape(m, k * c) @ self.weights.reshape(k * c, d)
+        # neighbours whose feature row sums to > 0: decided on the support rows, then gathered
+        alive = torch.cat([s_feats.sum(-1) > 0, torch.zeros(1, dtype=torch.bool, device=s_feats.device)])
+        count = torch.clamp(alive[neighbor_indices].sum(-1), min=1)
         return out / count.unsqueeze(1) + self.bias
 
 
@@ -102,10 +110,17 @@ class KPConvBlock(nn.Module):
         return self.act(self.norm(self.conv(q_points, s_points, s_feats, neighbor_indices)))
 
 
+def gather_rows(table: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
+    """``table[indices]`` for (N, C) table and (M, H) indices -> (M, H, C) through ``index_select``,
+    whose backward is an ``index_add_`` (advanced indexing's backward, an accumulating
+    ``index_put_``, is several times slower on CPU and dominated the KPConv training step)."""
+    return table.index_select(0, indices.reshape(-1)).reshape(*indices.shape, table.shape[-1])
+
+
 def local_maxpool(feats: torch.Tensor, neighbor_indices: torch.Tensor) -> torch.Tensor:
     """Max over each query's neighbours (padding reads a zero row). (N, C), (M, H) -> (M, C)."""
     pad = torch.cat([feats, torch.zeros_like(feats[:1])], 0)
-    return pad[neighbor_indices].max(dim=1)[0]
+    return gather_rows(pad, neighbor_indices).max(dim=1)[0]
 
 
 class KPResidualBlock(nn.Module):
@@ -129,14 +144,24 @@ class KPResidualBlock(nn.Module):
 
 def knn_interpolate(q_points, s_points, s_feats, neighbor_indices, eps: float = 1e-8):
     """Inverse-squared-distance interpolation over every non-padding neighbour column:
-    w = 1 / (d^2 + eps), normalised by (sum w + eps). (M, 3), (N, 3), (N, C), (M, H) -> (M, C)."""
+    w = 1 / (d^2 + eps), normalised by (sum w + eps). (M, 3), (N, 3), (N, C), (M, H) -> (M, C).
+
+    The weighted sum is a sparse (M, N) x dense (N, C) product (CSR, H entries per row): it never
+    materialises the (M, H, C) gathered features (1 GB for the paper preset's last decoder step),
+    about 6x faster on CPU than gather + bmm, same values up to float summation order.
+    """
     n = s_points.shape[0]
+    m, h = neighbor_indices.shape
     valid = neighbor_indices < n
     idx = torch.where(valid, neighbor_indices, torch.zeros_like(neighbor_indices))
-    sq = ((s_points[idx] - q_points.unsqueeze(1)) ** 2).sum(-1)                     # (M, H)
+    sq = ((gather_rows(s_points, idx) - q_points.unsqueeze(1)) ** 2).sum(-1)         # (M, H)
     w = torch.where(valid, 1.0 / (sq + eps), torch.zeros_like(sq))
     w = w / (w.sum(-1, keepdim=True) + eps)
-    return (s_feats[idx] * w.unsqueeze(-1)).sum(1)
+    crow = torch.arange(0, m * h + 1, h, device=idx.device)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "sparse CSR support is in beta"
+        weights = torch.sparse_csr_tensor(crow, idx.reshape(-1), w.reshape(-1).to(s_feats.dtype), (m, n))
+        return torch.sparse.mm(weights, s_feats)
 
 
 class PointBackbone(nn.Module):

@@ -1,0 +1,169 @@
+"""The ``teacher`` matcher plug-in: 2D3D-MATR inference through the harness, and checkpoint I/O.
+
+Checkpoints written by ``i2pbench train teacher`` hold ``model`` (state dict), ``config``
+(MATRConfig fields), ``neighbor_limits``, ``optimizer``, ``scheduler``, ``step``, ``epoch`` and the
+seeds. An official 2D3D-MATR checkpoint (``torch.load(path)["model"]``, nothing else) loads too: its
+configuration is the ``preset`` parameter (default ``paper``) and its neighbour limits the preset's
+``default_neighbor_limits`` unless ``neighbor_limits`` is given. Loading is always ``strict=True``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from i2pbench.matcher import Matcher
+from i2pbench.types import Correspondences, Pair
+
+from .inputs import MATRInput, build_input
+from .matching import coarse_matching, fine_matching, image_patch_pixels
+from .model import MATR, MATRConfig, preset
+
+CHECKPOINT_FORMAT = "i2pbench-teacher-1"
+
+
+def _as_bool(v) -> bool:
+    return str(v).lower() not in ("0", "false", "no")
+
+
+def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tuple[MATR, dict]:
+    """(model in eval mode, checkpoint dict) from an i2pbench or an official 2D3D-MATR checkpoint."""
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=False)
+    except Exception as exc:  # truncated / not a torch file
+        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ckpt, dict) or "model" not in ckpt:
+        raise ValueError(f"{path}: no 'model' state dict in the checkpoint")
+    cfg = MATRConfig.from_dict(ckpt["config"]) if "config" in ckpt else preset(preset_name)
+    model = MATR(cfg)
+    try:
+        model.load_state_dict(ckpt["model"], strict=True)
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: state dict does not fit the {'stored' if 'config' in ckpt else preset_name!r} "
+                         f"configuration: {exc}") from exc
+    return model.to(device).eval(), ckpt
+
+
+def subsample_points(points: np.ndarray, max_points: int, seed: int) -> np.ndarray:
+    """A seeded random subset of ``max_points`` (order kept); all points when max_points is 0."""
+    if not max_points or len(points) <= max_points:
+        return points
+    rng = np.random.default_rng(seed)
+    return points[np.sort(rng.choice(len(points), max_points, replace=False))]
+
+
+@torch.no_grad()
+def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int | None = None,
+                coarse_threshold: float | None = None, fine_k: int | None = None,
+                fine_threshold: float | None = None) -> dict[str, np.ndarray]:
+    """Coarse-to-fine matching of one prepared input (PROTOCOL.md section 6).
+
+    Returns:
+        ``pixels_xy`` (K, 2) full-resolution (x, y), ``point_indices`` (K,) into ``inp.points[0]``,
+        ``scores`` (K,) cosine, ``patch_pairs`` (P, 2) (global image node, point node) and
+        ``pcd_nodes`` (Nc, 3).
+    """
+    cfg = model.cfg
+    b = inp.to_torch(device)
+    h, w = inp.image.shape
+    # patches sample every second pixel, so the fine map is only needed there (exact, faster)
+    stride = 2 if h % 2 == 0 and w % 2 == 0 else 1
+    f = model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"], stride)
+    img_node, pcd_node, _ = coarse_matching(f["img_feats_c"], f["pcd_feats_c"], b["img_node_mask"], b["pcd_node_mask"],
+                                            coarse_k or cfg.coarse_k, coarse_threshold or cfg.coarse_threshold,
+                                            cfg.coarse_num_correspondences)
+    gh, gw = cfg.grid_hw
+    sizes = [(gh >> i) * (gw >> i) for i in range(3)]
+    offsets = [0, sizes[0], sizes[0] + sizes[1]]
+    levels = torch.bucketize(img_node, torch.tensor(offsets[1:], device=img_node.device), right=True)
+    wf = w // stride   # fine-map width; pixel (r, c) of the image is entry (r / s) * wf + c / s
+    pix = [((p // w) // stride * wf + (p % w) // stride).to(device) for p in image_patch_pixels(h, w, cfg.grid_hw)]
+    img_idx, pcd_idx, scores = fine_matching(f["img_feats_f"], f["pcd_feats_f"], img_node, pcd_node, levels, offsets,
+                                             pix, b["pcd_knn_indices"], b["pcd_knn_mask"], fine_k or cfg.fine_k,
+                                             fine_threshold or cfg.fine_threshold)
+    img_idx, pcd_idx = img_idx.cpu().numpy(), pcd_idx.cpu().numpy()
+    img_idx = (img_idx // wf) * stride * w + (img_idx % wf) * stride   # back to full model-resolution pixels
+    s = inp.scale
+    xy = np.stack([img_idx % w, img_idx // w], 1).astype(np.float64) * s + (s - 1) / 2.0
+    return {"pixels_xy": xy.astype(np.float32), "point_indices": pcd_idx, "scores": scores.cpu().numpy(),
+            "patch_pairs": torch.stack([img_node, pcd_node], 1).cpu().numpy(), "pcd_nodes": inp.points[-1]}
+
+
+class TeacherMatcher(Matcher):
+    """2D3D-MATR (the teacher), pure PyTorch.
+
+    Params:
+        checkpoint: an ``i2pbench train teacher`` checkpoint or an official 2D3D-MATR one (required).
+        preset: configuration of an official checkpoint (``paper``, ``paper-rgbdv2``; default paper).
+        neighbor_limits: ``a,b,c,d`` override (default: the checkpoint's, else the preset's).
+        coarse_k, coarse_threshold, fine_k, fine_threshold: override the configuration's.
+        max_points: cloud subsample for the model (default: the configuration's ``max_points_test``).
+        depth_mask: mask image patches without query depth, as the reference (default true).
+
+    The reference reads the query depth at inference only to drop image patches that have no
+    depth pixel; the harness therefore gives this matcher the depth (``uses_query_depth``) and
+    records it in run.json. ``depth_mask=false`` runs it without.
+    """
+
+    name = "teacher"
+    description = "2D3D-MATR (pure PyTorch), from an i2pbench or official checkpoint"
+    uses_query_depth = True
+
+    @classmethod
+    def from_model(cls, model: MATR, neighbor_limits, device: str = "cpu", **params) -> "TeacherMatcher":
+        """A set-up matcher around an in-memory model (validation during training)."""
+        m = cls(**params)
+        m.device, m.model, m.neighbor_limits = device, model, [int(v) for v in neighbor_limits]
+        m.max_points = int(params.get("max_points", model.cfg.max_points_test))
+        m.depth_mask = _as_bool(params.get("depth_mask", True))
+        return m
+
+    def setup(self, device: str = "cpu") -> "TeacherMatcher":
+        self.device = device
+        if not self.params.get("checkpoint"):
+            raise ValueError("the teacher needs --checkpoint PATH (an i2pbench or official 2D3D-MATR checkpoint)")
+        self.model, ckpt = load_checkpoint(self.params["checkpoint"], self.params.get("preset", "paper"), device)
+        limits = self.params.get("neighbor_limits") or ckpt.get("neighbor_limits") or self.model.cfg.default_neighbor_limits
+        if isinstance(limits, str):
+            limits = [int(v) for v in limits.split(",")]
+        self.neighbor_limits = [int(v) for v in limits]
+        if len(self.neighbor_limits) != self.model.cfg.num_stages:
+            raise ValueError(f"neighbor_limits needs {self.model.cfg.num_stages} values, got {self.neighbor_limits}")
+        mp = self.params.get("max_points")
+        self.max_points = int(self.model.cfg.max_points_test if mp is None else mp)
+        self.depth_mask = _as_bool(self.params.get("depth_mask", True))
+        return self
+
+    def match(self, pair: Pair) -> Correspondences:
+        if self.depth_mask and pair.depth is None:
+            raise ValueError("depth_mask needs the query depth; the harness gives it to matchers with uses_query_depth")
+        pts = subsample_points(pair.points, self.max_points, pair.seed)
+        inp = build_input(pair.image, pts, pair.intrinsics, self.model.cfg.input_config(), self.neighbor_limits,
+                          depth=pair.depth if self.depth_mask else None)
+        opt = {k: self.params[k] for k in ("coarse_k", "fine_k") if k in self.params}
+        opt = {k: int(v) for k, v in opt.items()} | {k: float(self.params[k]) for k in
+                                                   ("coarse_threshold", "fine_threshold") if k in self.params}
+        out = match_input(self.model, inp, self.device, **opt)
+        return Correspondences(out["pixels_xy"], pts[out["point_indices"]], out["scores"],
+                               {"patch_pairs": out["patch_pairs"], "pcd_nodes": out["pcd_nodes"]})
+
+
+def ship_checkpoint(src, dst, half: bool = True) -> dict:
+    """Write a small copy of an inference checkpoint for shipping: float16 weights (loading casts
+    them back to float32; results measured with the shipped file are those of the shipped file),
+    no training settings. Returns the written dict."""
+    ckpt = torch.load(src, map_location="cpu", weights_only=False)
+    out = {k: ckpt[k] for k in ("format", "preset", "config", "neighbor_limits", "loss", "trained_with",
+                                "trained_steps") if k in ckpt}
+    out["model"] = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ckpt["model"].items()}
+    out["shipped_from"] = {"file": str(src), "dtype": "float16" if half else "float32"}
+    torch.save(out, dst)
+    return out
+
+
+if __name__ == "__main__":  # python -m i2pbench_matchers.matr.teacher ship SRC DST
+    import sys
+
+    if len(sys.argv) != 4 or sys.argv[1] != "ship":
+        sys.exit("usage: python -m i2pbench_matchers.matr.teacher ship SRC.pt DST.pt")
+    ship_checkpoint(sys.argv[2], sys.argv[3])
