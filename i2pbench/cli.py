@@ -310,6 +310,76 @@ def report_cmd(
         console.print(f"wrote {p}")
 
 
+@app.command("train")
+def train_cmd(
+    name: str = typer.Argument(..., help="trainable matcher (teacher, ...)"),
+    data: Path = typer.Option(..., help="prepared folder (its train split is used; val for validation)"),
+    out: Path = typer.Option(..., help="run folder: checkpoint.pt, model.pt, train_log.csv, val.csv"),
+    preset: str = typer.Option("cpu", help="model preset (cpu, paper, paper-rgbdv2, ...)"),
+    max_steps: int = typer.Option(0, help="stop after this many updates (0 = the preset's epochs)"),
+    epochs: int = typer.Option(0, help="override the preset's number of epochs"),
+    resume: bool = typer.Option(False, help="continue the run in --out from its last checkpoint"),
+    param: list[str] = typer.Option([], "--param", help="model / loss field key=value (repeatable)"),
+    batch: int = typer.Option(0, help="samples per update over all processes (0 = preset)"),
+    lr: float = typer.Option(0.0, help="learning rate (0 = preset)"),
+    seed: int = typer.Option(-1, help="training seed (-1 = preset)"),
+    workers: int = typer.Option(1, help="DataLoader processes building samples ahead (0 = inline)"),
+    threads: int = typer.Option(0, help="torch threads (0 = default)"),
+    checkpoint_every: int = typer.Option(0, help="steps between checkpoints (0 = preset)"),
+    val_every: int = typer.Option(0, help="validate every N epochs (0 = preset)"),
+    val_pairs: int = typer.Option(-1, help="validation pairs (-1 = preset, 0 = none)"),
+    init: Optional[Path] = typer.Option(None, help="start from this checkpoint's weights (e.g. a teacher for teamatch)"),
+    ablation: Optional[str] = typer.Option(None, help="named ablation, e.g. losses=corr+pose, split=random, modes=image"),
+):
+    """Train a matcher; under `torchrun` the same command runs DistributedDataParallel."""
+    from .training import Trainer, TrainSettings, trainer_task
+
+    try:
+        task_cls = trainer_task(name)
+        params = _parse_params(param)
+        if init:
+            params["init"] = str(init)
+        if ablation:
+            params["ablation"] = ablation
+        task = task_cls(data, preset, params)
+    except (LookupError, ValueError, FileNotFoundError) as exc:
+        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        raise typer.Exit(2) from None
+    s = task_cls.default_settings(preset)
+    for key, value, unset in (("max_steps", max_steps, 0), ("epochs", epochs, 0), ("batch", batch, 0), ("lr", lr, 0.0),
+                              ("seed", seed, -1), ("checkpoint_every", checkpoint_every, 0),
+                              ("val_every_epochs", val_every, 0), ("val_pairs", val_pairs, -1)):
+        if value != unset:
+            s[key] = value
+    s |= {"workers": workers, "threads": threads}
+    try:
+        summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
+    except (FileExistsError, ValueError) as exc:
+        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        raise typer.Exit(2) from None
+    if int(__import__("os").environ.get("RANK", "0")) == 0:
+        console.print(summary)
+
+
+@app.command("plot-training")
+def plot_training_cmd(
+    run: list[str] = typer.Option(..., help="training run folder, optionally DIR:LABEL; repeatable"),
+    out: Path = typer.Option(..., help="PNG to write"),
+    smooth: int = typer.Option(25, help="running-mean window over steps"),
+):
+    """Learning curves (loss terms, fine recall, validation IR / FMR / RR / PIR) of training runs."""
+    from .report_figures import learning_curves
+
+    runs = []
+    for item in run:
+        path, _, label = item.partition(":") if ":" in item and not Path(item).exists() else (item, "", "")
+        if not (Path(path) / "train_log.csv").is_file():
+            console.print(f"[red]error:[/] {path}: no train_log.csv")
+            raise typer.Exit(2)
+        runs.append((Path(path), label or Path(path).name))
+    console.print(f"wrote {learning_curves(runs, out, smooth)}")
+
+
 @bench_app.command("harness")
 def bench_harness_cmd(
     data: Path = typer.Option(..., help="prepared folder (e.g. the 7scenes-mini one)"),

@@ -115,3 +115,40 @@ def correspondence_view(entry, out_png: Path, max_lines: int = 300) -> Path:
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
     return out_png
+
+
+def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 25) -> Path:
+    """Training curves of ``i2pbench train`` runs: every loss term of train_log.csv (running mean
+    over ``smooth`` steps) and the validation metrics of val.csv, one colour per run."""
+    import pandas as pd
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for i, (run, label) in enumerate(runs):
+        colour = f"C{i}"
+        log = pd.read_csv(Path(run) / "train_log.csv")
+        for term, style in (("loss", "-"), ("coarse", "--"), ("fine", ":"), ("pose", "-.")):
+            if term in log and log[term].abs().sum() > 0:
+                axes[0].plot(log["step"], log[term].rolling(smooth, min_periods=1).mean(), style, color=colour,
+                             label=f"{label} {term}")
+        if "fine_recall" in log:
+            axes[1].plot(log["step"], 100 * log["fine_recall"].rolling(smooth, min_periods=1).mean(), color=colour,
+                         label=f"{label} fine recall")
+        val = Path(run) / "val.csv"
+        if val.is_file():
+            v = pd.read_csv(val)
+            for key, style in (("ir", "-o"), ("fmr", "--s"), ("rr", "-^"), ("pir", ":d")):
+                if key in v:
+                    axes[2].plot(v["step"], 100 * v[key], style, color=colour, ms=4, label=f"{label} {key.upper()}")
+    axes[0].set_ylabel("loss (running mean)")
+    axes[1].set_ylabel("fine recall (%)")
+    axes[2].set_ylabel("validation (%)")
+    for ax in axes:
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png

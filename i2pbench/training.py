@@ -1,0 +1,364 @@
+"""The training loop shared by every trainable matcher (``i2pbench train NAME``).
+
+A matcher ships a *task* (registered under the ``i2pbench.trainers`` entry-point group) that knows
+its model, its samples and its loss; this module owns everything else, the same for all of them:
+
+- deterministic data: epoch e visits the train pairs in ``permutation(seed, e)``; the sample of a
+  step (augmentation included) and the loss's random draws depend only on (seed, epoch, step, pair,
+  rank), never on worker scheduling, so ``--resume`` continues bit-for-bit;
+- Adam + per-epoch step decay, checkpoints (model, optimiser, scheduler, step, epoch, task config
+  and state such as neighbour limits, seeds) written atomically every ``checkpoint_every`` steps and
+  at each epoch end; ``train_log.csv`` one row per step with every loss term; ``val.csv`` the
+  harness metrics (IR / FMR / RR, PIR when the matcher predicts patches) on a validation subset;
+- ``torchrun`` / multi-machine: WORLD_SIZE > 1 selects DistributedDataParallel (gloo on CPU, nccl
+  on CUDA); the ``batch`` samples of a step are split over the ranks, so a run with ``batch`` B on
+  R processes follows the same trajectory as one process with ``batch`` B (up to float reduction
+  order);
+- a sample that fails to load, or a non-finite gradient, skips that update and is counted in the
+  log, never stopping the run.
+
+Task interface (duck-typed)::
+
+    name: str
+    config() -> dict                      # stored in checkpoints; resume refuses a different one
+    build_model() -> nn.Module            # forward(*inputs) -> feature dict (DDP wraps forward)
+    prepare_state() -> dict               # e.g. calibrated neighbour limits (called once, rank 0)
+    load_state(state: dict)
+    train_size() -> int
+    sample(index: int, seed: int) -> batch   # picklable; runs in a DataLoader worker
+    forward_inputs(batch) -> tuple        # the arguments of model.forward
+    loss(features, batch, generator) -> dict[str, Tensor]   # 'loss' plus named terms
+    validate(model, pairs: int) -> dict[str, float]          # harness metrics on validation pairs
+    export(model) -> dict                 # the inference checkpoint (no optimiser)
+    initialize(model)                     # optional: once for a fresh run (e.g. --init weights)
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .io import atomic_write_bytes, atomic_write_json
+from .loader import stable_seed
+
+GROUP = "i2pbench.trainers"
+
+
+def trainer_task(name: str):
+    eps = {ep.name: ep for ep in entry_points(group=GROUP)}
+    if name not in eps:
+        raise LookupError(f"no trainable matcher {name!r} (registered: {', '.join(sorted(eps)) or 'none'})")
+    return eps[name].load()
+
+
+@dataclass
+class TrainSettings:
+    """Optimisation and bookkeeping settings (the task preset supplies defaults)."""
+
+    max_steps: int = 0                  # 0 = epochs * steps per epoch
+    epochs: int = 20
+    batch: int = 1                      # samples per update, over all ranks
+    lr: float = 1e-4
+    weight_decay: float = 1e-6
+    lr_decay: float = 0.95              # per epoch
+    seed: int = 7351
+    checkpoint_every: int = 50          # steps (and always at an epoch end)
+    val_every_epochs: int = 1
+    val_pairs: int = 8
+    workers: int = 1                    # DataLoader processes building samples ahead (0 = inline)
+    threads: int = 0                    # torch threads (0 = torch's default)
+
+
+class _StepSamples(torch.utils.data.Dataset):
+    """The samples of steps [start, end) for one rank, in order (one item = one sample)."""
+
+    def __init__(self, task, plan: list[tuple[int, int, int]]):
+        self.task, self.plan = task, plan
+
+    def __len__(self):
+        return len(self.plan)
+
+    def __getitem__(self, i):
+        step, index, seed = self.plan[i]
+        try:
+            return step, self.task.sample(index, seed), None
+        except Exception as exc:  # a bad pair: counted and skipped by the loop
+            return step, None, f"{type(exc).__name__}: {exc}"
+
+
+def _collate(items):
+    return items
+
+
+class Trainer:
+    """Runs (or resumes) one training run into ``out``.
+
+    Files: ``out/checkpoint.pt`` (latest, full state), ``out/model.pt`` (inference export),
+    ``out/train_log.csv``, ``out/val.csv``, ``out/run.json`` (task config and settings).
+    """
+
+    def __init__(self, task, out: str | Path, settings: TrainSettings, show_progress: bool = True):
+        self.task, self.out, self.s = task, Path(out), settings
+        self.show_progress = show_progress
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.device = torch.device("cpu")
+
+    # -- distributed --------------------------------------------------------------------------
+    def _init_distributed(self):
+        if self.world <= 1:
+            return
+        import torch.distributed as dist
+
+        if torch.cuda.is_available():
+            local = int(os.environ.get("LOCAL_RANK", "0"))
+            torch.cuda.set_device(local)
+            self.device = torch.device("cuda", local)
+            backend = "nccl"
+        else:
+            backend = "gloo"
+        if not dist.is_initialized():
+            dist.init_process_group(backend)
+        if self.s.batch % self.world:
+            raise ValueError(f"--batch {self.s.batch} must be a multiple of the {self.world} processes")
+
+    def _all_mean(self, values: torch.Tensor) -> torch.Tensor:
+        if self.world <= 1:
+            return values
+        import torch.distributed as dist
+
+        values = values.to(self.device)
+        dist.all_reduce(values)
+        return values.cpu() / self.world
+
+    # -- bookkeeping ---------------------------------------------------------------------------
+    def steps_per_epoch(self) -> int:
+        return max(1, math.ceil(self.task.train_size() / self.s.batch))
+
+    def total_steps(self) -> int:
+        return self.s.max_steps or self.s.epochs * self.steps_per_epoch()
+
+    def plan(self, start: int, end: int) -> list[tuple[int, int, int]]:
+        """(step, pair index, sample seed) of this rank's samples for steps [start, end)."""
+        n, spe, b = self.task.train_size(), self.steps_per_epoch(), self.s.batch
+        out, orders = [], {}
+        for step in range(start, end):
+            epoch, k = divmod(step, spe)
+            if epoch not in orders:
+                orders[epoch] = np.random.default_rng([self.s.seed, epoch]).permutation(n)
+            order = orders[epoch]
+            for j in range(self.rank, b, self.world):
+                idx = int(order[(k * b + j) % n])
+                out.append((step, idx, stable_seed("sample", self.s.seed, epoch, step, j)))
+        return out
+
+    def _save_checkpoint(self, model, opt, sched, step: int, log_rows: int):
+        ckpt = {"format": "i2pbench-train-1", "task": self.task.name, "config": self.task.config(),
+                "state": self.task_state, "settings": asdict(self.s), "step": step,
+                "epoch": step // self.steps_per_epoch(), "model": model.state_dict(),
+                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "seeds": {"train": self.s.seed},
+                "log_rows": log_rows}
+        buf = io.BytesIO()
+        torch.save(ckpt, buf)
+        atomic_write_bytes(self.out / "checkpoint.pt", buf.getvalue())
+
+    def _export(self, model, step: int):
+        exp = self.task.export(model) | {"trained_steps": step, "train_settings": asdict(self.s)}
+        buf = io.BytesIO()
+        torch.save(exp, buf)
+        atomic_write_bytes(self.out / "model.pt", buf.getvalue())
+
+    # -- the loop -------------------------------------------------------------------------------
+    def run(self, resume: bool = False) -> dict:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._init_distributed()
+        if self.s.threads:
+            torch.set_num_threads(self.s.threads)
+        self.out.mkdir(parents=True, exist_ok=True)
+        ck_path = self.out / "checkpoint.pt"
+        ckpt = None
+        if ck_path.is_file():
+            if not resume:
+                raise FileExistsError(f"{self.out} already holds a run; pass --resume to continue it or use another --out")
+            ckpt = torch.load(ck_path, map_location="cpu", weights_only=False)
+            if ckpt.get("config") != self.task.config():
+                raise ValueError(f"{ck_path} was trained with another configuration:\n  {ckpt.get('config')}\n"
+                                 f"now:\n  {self.task.config()}")
+            self.s = TrainSettings(**(ckpt["settings"] | {k: getattr(self.s, k) for k in
+                                                          ("max_steps", "epochs", "workers", "threads",
+                                                           "val_pairs", "val_every_epochs")}))
+        torch.manual_seed(self.s.seed)
+        if ckpt is not None:
+            self.task_state = ckpt["state"]
+        else:
+            self.task_state = self.task.prepare_state()
+        self.task.load_state(self.task_state)
+        model = self.task.build_model()
+        if ckpt is None and hasattr(self.task, "initialize"):
+            self.task.initialize(model)   # e.g. fine-tuning from another checkpoint (fresh runs only)
+        model = model.to(self.device)
+        opt = torch.optim.Adam(model.parameters(), lr=self.s.lr, weight_decay=self.s.weight_decay)
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1, gamma=self.s.lr_decay)
+        start, log_rows = 0, 0
+        if ckpt is not None:
+            model.load_state_dict(ckpt["model"])
+            opt.load_state_dict(ckpt["optimizer"])
+            sched.load_state_dict(ckpt["scheduler"])
+            start, log_rows = int(ckpt["step"]), int(ckpt["log_rows"])
+        net = model
+        if self.world > 1:
+            net = torch.nn.parallel.DistributedDataParallel(model)
+        if self.rank == 0:
+            atomic_write_json(self.out / "run.json", {"task": self.task.name, "config": self.task.config(),
+                                                      "settings": asdict(self.s), "world_size": self.world,
+                                                      "state": self.task_state})
+        log_path = self.out / "train_log.csv"
+        if self.rank == 0:
+            self._truncate_log(log_path, log_rows)
+        end = self.total_steps()
+        spe = self.steps_per_epoch()
+        per_rank = self.s.batch // self.world
+        plan = self.plan(start, end)
+        data = _StepSamples(self.task, plan)
+        loader = torch.utils.data.DataLoader(data, batch_size=per_rank, shuffle=False, collate_fn=_collate,
+                                             num_workers=self.s.workers,
+                                             multiprocessing_context="spawn" if self.s.workers else None,
+                                             persistent_workers=False, prefetch_factor=2 if self.s.workers else None)
+        progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                            TextColumn("{task.fields[info]}"), disable=not (self.show_progress and self.rank == 0))
+        summary = {"start_step": start, "end_step": end, "skipped_samples": 0, "skipped_updates": 0}
+        fields = None
+        t_last = time.perf_counter()
+        with progress:
+            bar = progress.add_task(f"train {self.task.name}", total=end, completed=start, info="")
+            step = start
+            for items in loader if start < end else []:
+                step = items[0][0]
+                epoch = step // spe
+                model.train()
+                opt.zero_grad(set_to_none=True)
+                terms_sum: dict[str, float] = {}
+                bad = 0
+                for j, (_, batch, err) in enumerate(items):
+                    gen = torch.Generator().manual_seed(stable_seed("loss", self.s.seed, step, self.rank, j))
+                    if batch is None:
+                        bad += 1
+                        loss = sum(p.sum() for p in model.parameters()) * 0.0  # still joins the all-reduce
+                        terms = {"loss": loss}
+                    else:
+                        feats = net(*self.task.forward_inputs(batch, self.device))
+                        terms = self.task.loss(feats, batch, gen)
+                        loss = terms["loss"]
+                    (loss / per_rank).backward()
+                    for k, v in terms.items():
+                        terms_sum[k] = terms_sum.get(k, 0.0) + float(v.detach())
+                grads_ok = all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
+                if grads_ok:
+                    opt.step()
+                else:
+                    summary["skipped_updates"] += 1
+                keys = sorted(terms_sum)
+                vec = self._all_mean(torch.tensor([terms_sum[k] / per_rank for k in keys] + [float(bad)],
+                                                  dtype=torch.float64))
+                summary["skipped_samples"] += int(round(float(vec[-1]) * self.world))
+                row = {"step": step + 1, "epoch": epoch, "lr": opt.param_groups[0]["lr"]}
+                row |= {k: float(v) for k, v in zip(keys, vec[:-1])}
+                row |= {"bad_samples": int(round(float(vec[-1]) * self.world)), "update_skipped": int(not grads_ok),
+                        "time_s": round(time.perf_counter() - t_last, 4)}
+                t_last = time.perf_counter()
+                if self.rank == 0:
+                    fields = self._append_log(log_path, row, fields)
+                log_rows += 1
+                epoch_end = (step + 1) % spe == 0
+                if epoch_end:
+                    sched.step()
+                done = step + 1
+                if self.rank == 0 and (epoch_end or done % self.s.checkpoint_every == 0 or done == end):
+                    self._save_checkpoint(model, opt, sched, done, log_rows)
+                if self.rank == 0 and epoch_end and (epoch + 1) % self.s.val_every_epochs == 0 and self.s.val_pairs:
+                    self._validate(model, done, epoch)
+                    t_last = time.perf_counter()
+                progress.update(bar, completed=done, info=f"epoch {epoch} loss {row.get('loss', float('nan')):.3f}")
+                if self.world > 1:
+                    import torch.distributed as dist
+
+                    dist.barrier()
+        if self.rank == 0:
+            self._save_checkpoint(model, opt, sched, end, log_rows)
+            self._export(model, end)
+        summary |= {"checkpoint": str(ck_path), "model": str(self.out / "model.pt")}
+        return summary
+
+    def _validate(self, model, step: int, epoch: int):
+        model.eval()
+        t0 = time.perf_counter()
+        metrics = self.task.validate(model, self.s.val_pairs)
+        row = {"step": step, "epoch": epoch} | metrics | {"time_s": round(time.perf_counter() - t0, 2)}
+        path = self.out / "val.csv"
+        new = not path.is_file()
+        with open(path, "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(row))
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        model.train()
+
+    @staticmethod
+    def _truncate_log(path: Path, rows: int):
+        """Drop log rows written after the checkpoint being resumed (they are recomputed)."""
+        if not path.is_file():
+            return
+        lines = path.read_text().splitlines(keepends=True)
+        if len(lines) > rows + 1:
+            path.write_text("".join(lines[: rows + 1]))
+        val = path.parent / "val.csv"
+        if val.is_file() and rows:
+            # validation rows after the resumed step are redone too
+            vl = val.read_text().splitlines(keepends=True)
+            keep = [vl[0]] + [ln for ln in vl[1:] if int(ln.split(",")[0]) <= rows]
+            val.write_text("".join(keep))
+
+    @staticmethod
+    def _append_log(path: Path, row: dict, fields):
+        """Append one row; a term seen for the first time (e.g. a loss part that was skipped on
+        the first steps) extends the header and the file is rewritten with empty cells before it."""
+        new = not path.is_file() or path.stat().st_size == 0
+        if fields is None:
+            fields = list(row) if new else path.read_text().splitlines()[0].split(",")
+        extra = [k for k in row if k not in fields]
+        if extra and not new:
+            with open(path, newline="") as fh:
+                old = list(csv.DictReader(fh))
+            fields = fields + extra
+            with open(path, "w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=fields)
+                w.writeheader()
+                w.writerows(old)
+        elif extra:
+            fields = fields + extra
+        with open(path, "a", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        return fields
+
+
+def read_log(path: str | Path) -> list[dict]:
+    with open(path) as fh:
+        return [{k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()} for r in csv.DictReader(fh)]
+
+
+def run_summary_json(out: Path) -> dict:
+    return json.loads((Path(out) / "run.json").read_text())

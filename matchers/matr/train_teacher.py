@@ -1,0 +1,164 @@
+"""Training task of the teacher (``i2pbench train teacher``), run by :class:`i2pbench.training.Trainer`.
+
+Samples follow PROTOCOL.md section 3: the train clouds are subsampled to the preset's
+``max_points_train`` (seeded per step), augmented (rotation about the centroid, translation, 2.5 mm
+noise; the ground truth updated), and the pixel-point and patch ground truth is computed on the
+augmented cloud. Neighbour limits are calibrated once on train clouds (the reference's rule) and
+stored in every checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from i2pbench.loader import PreparedPairs, stable_seed
+from i2pbench.pyramid import calibrate_neighbor_limits
+
+from .inputs import build_input
+from .losses import LossConfig, teacher_loss
+from .model import MATR, preset
+from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, _as_bool, subsample_points
+
+# per-preset optimisation defaults; the paper's are PROTOCOL.md section 7. The CPU preset sees
+# a few dozen pairs per epoch, so it decays more gently per epoch. Higher rates (3e-4, 1e-3)
+# collapse every feature of a modality onto one vector within ~10 steps and stay there (see
+# reports/teacher_cpu.md); 1e-4, the reference rate, escapes that plateau.
+SETTINGS = {
+    "paper": dict(lr=1e-4, weight_decay=1e-6, lr_decay=0.95, epochs=20, batch=1, seed=7351),
+    "cpu": dict(lr=1e-4, weight_decay=1e-6, lr_decay=0.98, epochs=40, batch=1, seed=7351, checkpoint_every=50,
+                val_every_epochs=5, val_pairs=6),
+}
+
+
+class TeacherTask:
+    """2D3D-MATR training on a prepared folder.
+
+    Params (``--param k=v``): any MATRConfig field (e.g. ``max_points_train=6000``) and any
+    LossConfig field (e.g. ``coarse_negative_rule=fixed``); ``init`` (``--init``) starts a fresh run
+    from a checkpoint's weights and neighbour limits.
+    """
+
+    name = "teacher"
+
+    def __init__(self, data: str | Path, preset_name: str = "cpu", params: dict | None = None):
+        self.data = Path(data)
+        self.preset_name = preset_name
+        params = dict(params or {})
+        self.init = params.pop("init", None)   # start from this checkpoint's weights (fresh runs)
+        cfg = preset(preset_name)
+        loss = LossConfig()
+        mfields, lfields = set(asdict(cfg)), set(asdict(loss))
+        unknown = set(params) - mfields - lfields
+        if unknown:
+            raise ValueError(f"unknown teacher parameters {sorted(unknown)}")
+
+        def cast(old, v):
+            if isinstance(old, bool):
+                return _as_bool(v)
+            if isinstance(old, tuple):
+                return tuple(type(old[0])(x) for x in str(v).split(",")) if isinstance(v, str) else tuple(v)
+            return type(old)(v)
+
+        self.cfg = replace(cfg, **{k: cast(getattr(cfg, k), v) for k, v in params.items() if k in mfields})
+        self.loss_cfg = replace(loss, **{k: cast(getattr(loss, k), v) for k, v in params.items() if k in lfields})
+        self.train_pairs = PreparedPairs(self.data, "train")
+        if len(self.train_pairs) == 0:
+            raise ValueError(f"{self.data}: no train pairs (see its summary.json)")
+        self.input_cfg = self.cfg.input_config()
+        self.neighbor_limits: list[int] | None = None
+
+    @staticmethod
+    def default_settings(preset_name: str) -> dict:
+        return dict(SETTINGS.get(preset_name, SETTINGS["paper"]))
+
+    def config(self) -> dict:
+        return {"preset": self.preset_name, "model": self.cfg.to_dict(), "loss": asdict(self.loss_cfg),
+                "data": str(self.data.resolve()), "train_pairs": len(self.train_pairs),
+                "protocol": self.train_pairs.protocol.name, "init": self.init}
+
+    def _init_checkpoint(self):
+        from .teacher import load_checkpoint
+
+        teacher, ckpt = load_checkpoint(self.init, self.preset_name)
+        if teacher.cfg != self.cfg:
+            raise ValueError(f"{self.init}: its configuration differs from preset {self.preset_name!r} with these params")
+        return teacher, ckpt
+
+    def initialize(self, model) -> None:
+        """Called once for a fresh run (not on resume): load the ``init`` weights."""
+        if self.init:
+            target = getattr(model, "teacher", model)
+            target.load_state_dict(self._init_checkpoint()[0].state_dict(), strict=True)
+
+    def prepare_state(self) -> dict:
+        if self.init:  # keep the calibrated limits the weights were trained with
+            limits = self._init_checkpoint()[1].get("neighbor_limits")
+            if limits:
+                return {"neighbor_limits": [int(v) for v in limits]}
+        def clouds():
+            for i, row in enumerate(self.train_pairs.rows):
+                pts = subsample_points(self.train_pairs.points(row), self.cfg.max_points_train,
+                                       stable_seed("calibrate", row["pair_id"]))
+                yield pts
+        limits = calibrate_neighbor_limits(clouds(), self.cfg.num_stages, self.cfg.base_voxel_m, self.cfg.base_radius_m)
+        return {"neighbor_limits": limits}
+
+    def load_state(self, state: dict) -> None:
+        self.neighbor_limits = [int(v) for v in state["neighbor_limits"]]
+
+    def build_model(self) -> MATR:
+        return MATR(self.cfg)
+
+    def train_size(self) -> int:
+        return len(self.train_pairs)
+
+    def sample(self, index: int, seed: int) -> dict:
+        rng = np.random.default_rng(seed)
+        pair, target = self.train_pairs.load(index)
+        pts = pair.points
+        if self.cfg.max_points_train and len(pts) > self.cfg.max_points_train:
+            pts = pts[np.sort(rng.choice(len(pts), self.cfg.max_points_train, replace=False))]
+        inp = build_input(pair.image, pts, pair.intrinsics, self.input_cfg, self.neighbor_limits, depth=target.depth,
+                          cam_from_cloud=target.cam_from_cloud, rng=rng)
+        if len(inp.gt["pcd_corr"]) == 0:
+            raise ValueError(f"{pair.pair_id}: no ground-truth pixel-point pairs")
+        batch = inp.to_torch()
+        batch["scale"] = inp.scale
+        return batch
+
+    def forward_inputs(self, batch: dict, device) -> tuple:
+        if str(device) != "cpu":
+            for k in ("image", "feats", "img_node_mask", "pcd_node_mask", "pcd_knn_indices", "pcd_knn_mask"):
+                batch[k] = batch[k].to(device)
+            for k in ("points", "neighbors", "subsampling", "upsampling"):
+                batch[k] = [t.to(device) for t in batch[k]]
+            batch["gt"] = {k: v.to(device) for k, v in batch["gt"].items()}
+        return batch["image"], batch["feats"], batch["points"], batch["neighbors"], batch["subsampling"], batch["upsampling"]
+
+    def loss(self, feats: dict, batch: dict, generator) -> dict:
+        return teacher_loss(feats, batch, self.loss_cfg, generator)
+
+    def validate(self, model: MATR, pairs: int) -> dict:
+        from i2pbench.evaluate import eval_settings, evaluate_pair
+
+        split = "val"
+        val = PreparedPairs(self.data, "val", depth_to_matcher=True)
+        if len(val) == 0:  # e.g. 7scenes-mini has no val sequence: watch the fit on train pairs
+            split, val = "train", PreparedPairs(self.data, "train", depth_to_matcher=True)
+        idx = np.unique(np.linspace(0, len(val) - 1, min(pairs, len(val))).round().astype(int))
+        matcher = TeacherMatcher.from_model(model, self.neighbor_limits)
+        s = eval_settings(val.protocol, "opencv", 1)
+        rows = []
+        for i in idx:
+            pair, target = val.load(int(i))
+            rows.append(evaluate_pair(matcher.match(pair), pair, target, s, val.protocol))
+        mean = {k: float(np.nanmean([r[k] for r in rows])) for k in ("ir", "fmr", "rr", "pir", "n_corr")}
+        return {"split": split, "pairs": len(rows)} | mean
+
+    def export(self, model: MATR) -> dict:
+        return {"format": CHECKPOINT_FORMAT, "preset": self.preset_name, "config": self.cfg.to_dict(),
+                "neighbor_limits": self.neighbor_limits, "model": model.state_dict(),
+                "loss": asdict(self.loss_cfg), "data": str(self.data)}

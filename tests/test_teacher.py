@@ -1,0 +1,187 @@
+"""The teacher plug-in end to end: the inference path equals the reference fixture, official-style
+checkpoints load through ``--checkpoint``, and training resumes bit-for-bit."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from i2pbench.patches import point_patches
+from i2pbench.pyramid import build_pyramid
+from i2pbench.types import Intrinsics, Pair
+from i2pbench_matchers.matr.inputs import MATRInput, gray_image, image_node_masks, scaled_intrinsics
+from i2pbench_matchers.matr.model import PRESETS
+from i2pbench_matchers.matr.teacher import TeacherMatcher, load_checkpoint, match_input
+
+from conftest import REPO
+
+
+def _fixture_input(inp, out) -> MATRInput:
+    levels = [out[f"gp_points_{i}"] for i in range(4)]   # the reference's subsample order (README)
+    limits = inp["neighbor_limits"].tolist()
+    gp = build_pyramid(inp["points"], limits, levels=levels)
+    pp = point_patches(inp["points"], levels[-1])
+    k = inp["intrinsics"].astype(np.float64)
+    return MATRInput(inp["image"], inp["depth"], Intrinsics.from_matrix(k), 1, gp.points, gp.neighbors,
+                     gp.subsampling, gp.upsampling, image_node_masks(inp["depth"], (24, 32)), pp.mask,
+                     pp.knn_indices, pp.knn_mask)
+
+
+def test_patch_masks_equal_the_reference(matr_fixture):
+    _, inp, out = matr_fixture
+    x = _fixture_input(inp, out)
+    assert np.array_equal(x.img_node_mask, out["img_node_masks"])
+    assert np.array_equal(x.pcd_node_mask, out["pcd_node_masks"])
+
+
+def test_inference_path_equals_the_reference(matr_fixture, tmp_path):
+    sd, inp, out = matr_fixture
+    path = tmp_path / "official.pth"
+    torch.save({"model": sd}, path)                        # an official checkpoint holds only this
+    model, _ = load_checkpoint(path, "fixture")
+    res = match_input(model, _fixture_input(inp, out), coarse_k=5, coarse_threshold=0.85, fine_k=2, fine_threshold=0.5)
+    gh = res["patch_pairs"]
+    assert np.array_equal(gh[:, 0], out["img_node_corr_indices"]) and np.array_equal(gh[:, 1], out["pcd_node_corr_indices"])
+    # the fixture's low-threshold fine evaluation (k = 2, s > 0.5): same pairs, pixels as (x, y)
+    want_idx = out["fine_low_img_corr_indices"]
+    assert np.array_equal(res["point_indices"], out["fine_low_pcd_corr_indices"])
+    assert np.array_equal(res["pixels_xy"], np.stack([want_idx % 640, want_idx // 640], 1).astype(np.float32))
+    assert np.abs(res["scores"] - out["fine_low_corr_scores"]).max() < 1e-5
+
+
+def test_strict_loading_names_the_mismatch(matr_fixture, tmp_path):
+    sd, _, _ = matr_fixture
+    path = tmp_path / "official.pth"
+    torch.save({"model": sd}, path)
+    with pytest.raises(ValueError, match="does not fit"):
+        load_checkpoint(path, "paper")
+    (tmp_path / "broken.pth").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="broken.pth"):
+        load_checkpoint(tmp_path / "broken.pth")
+
+
+def test_plugin_matches_an_rgb_pair(matr_fixture, tmp_path):
+    sd, inp, out = matr_fixture
+    path = tmp_path / "official.pth"
+    torch.save({"model": sd}, path)
+    gray = np.clip(np.round((inp["image"] + inp["image_mean"]) * 255), 0, 255).astype(np.uint8)
+    rgb = np.repeat(gray[..., None], 3, axis=2)         # R = G = B: the gray weights sum to 1
+    assert np.abs(gray_image(rgb) - inp["image"]).max() < 2.5 / 255
+    k = inp["intrinsics"].astype(np.float64)
+    pair = Pair("fixture", "redkitchen", rgb, Intrinsics.from_matrix(k), inp["points"], inp["depth"], seed=1)
+    m = TeacherMatcher(checkpoint=str(path), preset="fixture", neighbor_limits=",".join(map(str, inp["neighbor_limits"])),
+                       coarse_k=5, coarse_threshold=0.85, fine_k=2, fine_threshold=0.5).setup("cpu")
+    corr = m.match(pair).check()
+    assert len(corr) > 100
+    assert np.all((corr.pixels >= 0) & (corr.pixels < [640, 480]))
+    assert np.isin(corr.points.view("V12"), inp["points"].view("V12")).all()   # points come from the input cloud
+    assert corr.extras["patch_pairs"].shape[1] == 2
+    with pytest.raises(ValueError, match="query depth"):
+        m.match(Pair("x", "s", rgb, pair.intrinsics, inp["points"], None))
+
+
+def test_scaled_intrinsics_pixel_centres():
+    k = scaled_intrinsics(Intrinsics(585.0, 585.0, 320.0, 240.0), 2)
+    # full-resolution pixel centre 2u' + 0.5 projects like low-resolution pixel u'
+    assert k.fx == 292.5 and k.cx == (320.0 + 0.5) / 2 - 0.5 and (k.width, k.height) == (320, 240)
+
+
+def _train(data, out, *extra):
+    cmd = [sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(out),
+           "--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500",
+           "--workers", "0", "--threads", "1", "--val-pairs", "0", "--checkpoint-every", "1", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
+
+
+def test_resume_continues_bit_for_bit(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[0] / "out"
+    a = _train(data, tmp_path / "a", "--max-steps", "3")
+    assert a.returncode == 0, a.stdout + a.stderr
+    b = _train(data, tmp_path / "b", "--max-steps", "2")
+    assert b.returncode == 0, b.stdout + b.stderr
+    again = _train(data, tmp_path / "b", "--max-steps", "3")
+    assert again.returncode == 2 and "--resume" in again.stdout
+    b2 = _train(data, tmp_path / "b", "--max-steps", "3", "--resume")
+    assert b2.returncode == 0, b2.stdout + b2.stderr
+    sa = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
+    sb = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
+    assert sa["step"] == sb["step"] == 3
+    assert all(torch.equal(sa["model"][k], sb["model"][k]) for k in sa["model"])
+    assert sa["state"]["neighbor_limits"] == sb["state"]["neighbor_limits"]
+    la = (tmp_path / "a" / "train_log.csv").read_text().splitlines()
+    lb = (tmp_path / "b" / "train_log.csv").read_text().splitlines()
+    strip = [",".join(r.split(",")[:-1]) for r in la], [",".join(r.split(",")[:-1]) for r in lb]  # minus time_s
+    assert strip[0] == strip[1] and len(la) == 4
+    # the exported model evaluates through the harness as the `teacher` plug-in
+    ev = subprocess.run([sys.executable, "-m", "i2pbench.cli", "eval", "--matcher", "teacher", "--checkpoint",
+                         str(tmp_path / "a" / "model.pt"), "--data", str(data), "--out", str(tmp_path / "ev")],
+                        capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert ev.returncode == 0, ev.stdout + ev.stderr
+    run = json.loads((tmp_path / "ev" / "occlusion-0.00" / "run.json").read_text())
+    assert run["query_depth"] is True and run["config"]["matcher"]["name"] == "teacher"
+    assert not list((tmp_path / "ev" / "occlusion-0.00" / "predictions").glob("*.error.json"))
+
+
+def test_two_processes_follow_the_single_process_run(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[0] / "out"
+    single = _train(data, tmp_path / "one", "--max-steps", "2", "--batch", "2")
+    assert single.returncode == 0, single.stdout + single.stderr
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+           "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(tmp_path / "two"),
+           "--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500", "--workers", "0",
+           "--threads", "1", "--val-pairs", "0", "--checkpoint-every", "1", "--max-steps", "2", "--batch", "2"]
+    ddp = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert ddp.returncode == 0, ddp.stdout + ddp.stderr
+    assert json.loads((tmp_path / "two" / "run.json").read_text())["world_size"] == 2
+    from i2pbench.training import read_log
+
+    one, two = read_log(tmp_path / "one" / "train_log.csv"), read_log(tmp_path / "two" / "train_log.csv")
+    assert len(one) == len(two) == 2
+    for r1, r2 in zip(one, two):
+        for k in ("loss", "coarse", "fine"):
+            assert abs(r1[k] - r2[k]) <= 1e-4 * max(1.0, abs(r1[k])), (k, r1[k], r2[k])
+    s1 = torch.load(tmp_path / "one" / "model.pt", weights_only=False)["model"]
+    s2 = torch.load(tmp_path / "two" / "model.pt", weights_only=False)["model"]
+    assert all(torch.allclose(s1[k], s2[k], atol=1e-5) for k in s1)
+
+
+def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
+    from i2pbench_matchers.matr.train_teacher import TeacherTask
+
+    task = TeacherTask(tiny_synthetic[0] / "out", "cpu", {"max_points_train": 1500, "pose_weight": 1.0})
+    task.load_state(task.prepare_state())
+    torch.manual_seed(0)
+    model = task.build_model()
+    batch = task.sample(0, 0)
+    terms = task.loss(model(*task.forward_inputs(batch, "cpu")), batch, torch.Generator().manual_seed(0))
+    assert set(terms) >= {"loss", "coarse", "fine", "pose"} and torch.isfinite(terms["pose"])
+    terms["pose"].backward()
+    assert model.img_backbone.out_proj.conv.weight.grad.abs().sum() > 0
+    assert model.pcd_backbone.out_proj.weight.grad.abs().sum() > 0
+
+
+def test_shipped_checkpoint_is_half_size_and_loads_strictly(matr_fixture, tmp_path):
+    from i2pbench_matchers.matr.teacher import ship_checkpoint
+
+    sd, _, _ = matr_fixture
+    src = tmp_path / "full.pt"
+    torch.save({"model": sd, "config": PRESETS["fixture"].to_dict(), "neighbor_limits": [43, 49, 45, 43]}, src)
+    ship_checkpoint(src, tmp_path / "small.pt")
+    assert (tmp_path / "small.pt").stat().st_size < 0.6 * src.stat().st_size
+    model, ckpt = load_checkpoint(tmp_path / "small.pt")
+    assert ckpt["neighbor_limits"] == [43, 49, 45, 43]
+    p = dict(model.named_parameters())["img_backbone.encoder1.conv.weight"]
+    assert p.dtype == torch.float32 and torch.allclose(p, sd["img_backbone.encoder1.conv.weight"], atol=1e-3)
+
+
+def test_training_log_gains_columns_for_terms_that_appear_later(tmp_path):
+    from i2pbench.training import Trainer, read_log
+
+    path = tmp_path / "log.csv"
+    fields = Trainer._append_log(path, {"step": 1, "loss": 2.0}, None)
+    Trainer._append_log(path, {"step": 2, "loss": 1.5, "teach": 0.3}, fields)
+    rows = read_log(path)
+    assert [r["step"] for r in rows] == [1, 2] and rows[1]["teach"] == 0.3 and np.isnan(rows[0]["teach"])
