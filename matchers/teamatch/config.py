@@ -1,0 +1,91 @@
+"""TeaMatch settings (TEAMATCH.md defaults) and the named ablations of the paper's Tables 4-6."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MODES = ("image", "geometry", "context", "lowrank")
+
+
+@dataclass(frozen=True)
+class TeaMatchConfig:
+    lambda_t: float = 0.1               # L = L_task + lambda_t * mean over modes of the teach losses
+    losses: str = "corr+inlier+pose"    # any of corr, inlier, pose joined by '+', or 'none'
+    split: str = "patch"                # patch (disjoint coarse pairs), random (matches), none (teach = meta)
+    modes: str = "all"                  # all, none (no degradation), or modes joined by '+'
+    beta_corr: float = 1.0
+    beta_inlier: float = 1.0
+    beta_pose: float = 1.0
+    teach_ratio: float = 0.5            # rho
+    fine_topk: int = 2                  # fine candidates per pixel inside each coarse pair
+    logit_temperature: float = 0.1      # s_j = cosine / temperature
+    target_temperature: float = 1.0     # y_j = sigmoid(s_j / tau)
+    detach_targets: bool = True
+    max_candidates: int = 4096
+    add_gt_pairs: bool = True           # coarse pairs = predicted mutual top-k + ground-truth pairs
+    d: int = 256                        # phi output width
+    d_h: int = 16                       # probe width
+    d_b: int = 16                       # low-rank bottleneck
+    image_drop: float = 0.5
+    geometry_noise: float = 0.5         # x the f_P block's std
+    geometry_xyz_noise_m: float = 0.01
+    ridge_lambda: float = 1e-2
+    inlier_residual: str = "reprojection"   # or '3d' (back-projected pixel, only where depth exists)
+    inlier_delta_px: float = 8.0        # full-resolution pixels
+    inlier_delta_m: float = 0.05
+    pose_grad: str = "full"             # full (differentiable PnP) or proxy (detached solve)
+    pose_steps: int = 10
+    pose_max_candidates: int = 512      # meta candidates fed to the weighted PnP (random subset; ours)
+
+    def loss_set(self) -> set[str]:
+        if self.losses == "none":
+            return set()
+        out = set(self.losses.split("+"))
+        bad = out - {"corr", "inlier", "pose"}
+        if bad:
+            raise ValueError(f"unknown TeaMatch losses {sorted(bad)} (corr, inlier, pose)")
+        return out
+
+    def mode_list(self) -> list[str]:
+        if self.modes == "all":
+            return list(MODES)
+        if self.modes == "none":
+            return ["none"]
+        out = self.modes.split("+")
+        bad = set(out) - set(MODES)
+        if bad:
+            raise ValueError(f"unknown degradation modes {sorted(bad)} ({', '.join(MODES)}, all, none)")
+        return out
+
+    def validate(self) -> "TeaMatchConfig":
+        self.loss_set()
+        self.mode_list()
+        if self.split not in ("patch", "random", "none"):
+            raise ValueError(f"split must be patch, random or none, not {self.split!r}")
+        if self.pose_grad not in ("full", "proxy"):
+            raise ValueError(f"pose_grad must be full or proxy, not {self.pose_grad!r}")
+        if self.inlier_residual not in ("reprojection", "3d"):
+            raise ValueError(f"inlier_residual must be reprojection or 3d, not {self.inlier_residual!r}")
+        return self
+
+
+# every row of the paper's Tables 4, 5 and 6 as a one-word ablation (`--ablation NAME`)
+ABLATIONS = {
+    # Table 4: teachability losses
+    "losses=none": {"losses": "none"},                       # (a) baseline: the plain teacher objective
+    "losses=corr": {"losses": "corr"},                       # (b)
+    "losses=corr+inlier": {"losses": "corr+inlier"},         # (c)
+    "losses=corr+pose": {"losses": "corr+pose"},             # (d)
+    "losses=corr+inlier+pose": {},                           # (e) full model (default)
+    # Table 5: teach / meta split
+    "split=none": {"split": "none"},
+    "split=random": {"split": "random"},
+    "split=patch": {},
+    # Table 6: degradation modes
+    "modes=none": {"modes": "none"},
+    "modes=image": {"modes": "image"},
+    "modes=geometry": {"modes": "geometry"},
+    "modes=context": {"modes": "context"},
+    "modes=lowrank": {"modes": "lowrank"},
+    "modes=all": {},
+}

@@ -1,0 +1,157 @@
+"""TeaMatch (TEAMATCH.md): the regulariser's parts and its contract with the teacher."""
+
+import numpy as np
+import pytest
+import torch
+
+from i2pbench_matchers.matr.train_teacher import TeacherTask
+from i2pbench_matchers.teamatch.candidates import training_candidates
+from i2pbench_matchers.teamatch.config import ABLATIONS, TeaMatchConfig
+from i2pbench_matchers.teamatch.task import TeaMatchTask
+from i2pbench_matchers.teamatch.teachability import (TeachabilityHeads, lowrank_projection, ridge_solution,
+                                                     teach_meta_split)
+
+SMALL = {"max_points_train": 1500}
+
+
+@pytest.fixture(scope="module")
+def tasks(tiny_synthetic):
+    data = tiny_synthetic[0] / "out"
+    teacher = TeacherTask(data, "cpu", dict(SMALL))
+    state = teacher.prepare_state()
+    teacher.load_state(state)
+    return data, teacher, state
+
+
+def _grads(task, batch, seed=0):
+    torch.manual_seed(11)
+    model = task.build_model()
+    feats = model(*task.forward_inputs(batch, "cpu"))
+    terms = task.loss(feats, batch, torch.Generator().manual_seed(seed))
+    terms["loss"].backward()
+    net = model.teacher if hasattr(model, "teacher") else model
+    return {k: p.grad.clone() for k, p in net.named_parameters()}, terms
+
+
+def test_lambda_zero_gives_the_plain_teacher_gradients(tasks):
+    data, teacher, state = tasks
+    tm = TeaMatchTask(data, "cpu", dict(SMALL, lambda_t=0.0))
+    tm.load_state(state)
+    batch = teacher.sample(0, 3)
+    g_teacher, _ = _grads(teacher, batch)
+    g_tm, terms = _grads(tm, batch)
+    assert g_teacher.keys() == g_tm.keys()
+    assert all(torch.equal(g_teacher[k], g_tm[k]) for k in g_teacher)
+    assert "teach" not in terms
+
+
+def test_full_teamatch_loss_has_every_part_and_reaches_the_teacher(tasks):
+    data, teacher, state = tasks
+    tm = TeaMatchTask(data, "cpu", dict(SMALL))
+    tm.load_state(state)
+    batch = teacher.sample(0, 3)
+    g_tm, terms = _grads(tm, batch)
+    for k in ("teach", "teach_corr", "teach_inlier", "teach_pose"):
+        assert k in terms and torch.isfinite(terms[k]), k
+    g_teacher, _ = _grads(teacher, batch)
+    assert any(not torch.equal(g_teacher[k], g_tm[k]) for k in g_teacher)   # the regulariser changes them
+    assert 0 < float(terms["candidates"]) <= TeaMatchConfig().max_candidates
+
+
+def test_ridge_equals_lstsq_on_the_augmented_system():
+    g = torch.Generator().manual_seed(0)
+    h = torch.randn(50, 16, generator=g, dtype=torch.float64)
+    y = torch.rand(50, generator=g, dtype=torch.float64)
+    lam = 1e-2
+    w = ridge_solution(h, y, lam).numpy()
+    a = np.vstack([h.numpy(), np.sqrt(lam) * np.eye(16)])
+    b = np.concatenate([y.numpy(), np.zeros(16)])
+    assert np.allclose(w, np.linalg.lstsq(a, b, rcond=None)[0], atol=1e-10)
+
+
+def test_probe_output_carries_gradient_into_the_representation_and_none_through_w_star():
+    g = torch.Generator().manual_seed(1)
+    z = torch.randn(80, 32, generator=g, requires_grad=True)
+    probe = torch.nn.Linear(32, 16, bias=False)
+    h = probe(z)
+    y = torch.rand(80, generator=g)
+    w = ridge_solution(h[:40], y[:40], 1e-2)
+    assert not w.requires_grad                         # W* is detached
+    p = h[40:] @ w.float()
+    ((p - y[40:]) ** 2).mean().backward()
+    assert z.grad[40:].abs().sum() > 0                 # the meta rows' representations get gradient
+    assert z.grad[:40].abs().sum() == 0                # ... and nothing flows back through the fit
+
+
+def test_patch_split_keeps_coarse_pairs_whole_and_random_does_not():
+    pair = torch.arange(40).repeat_interleave(25)      # 40 coarse pairs x 25 candidates
+    teach, meta = teach_meta_split(pair, "patch", 0.5, torch.Generator().manual_seed(0))
+    assert torch.all(teach ^ meta)
+    for p in range(40):
+        side = teach[pair == p]
+        assert bool(side.all()) or not bool(side.any())
+    assert 15 <= int(teach.sum()) // 25 <= 25
+    teach_r, _ = teach_meta_split(pair, "random", 0.5, torch.Generator().manual_seed(0))
+    mixed = sum(1 for p in range(40) if 0 < int(teach_r[pair == p].sum()) < 25)
+    assert mixed > 30
+    t_n, m_n = teach_meta_split(pair, "none", 0.5, torch.Generator().manual_seed(0))
+    assert t_n.all() and m_n.all()
+
+
+def test_lowrank_projection_has_the_bottleneck_rank():
+    z = torch.randn(100, 64)
+    zp = lowrank_projection(z, 16, torch.Generator().manual_seed(0))
+    assert int(torch.linalg.matrix_rank(zp)) == 16
+
+
+def test_candidates_follow_the_coarse_pairs(tasks):
+    data, teacher, state = tasks
+    batch = teacher.sample(1, 5)
+    torch.manual_seed(0)
+    model = teacher.build_model()
+    with torch.no_grad():
+        feats = model(*teacher.forward_inputs(batch, "cpu"))
+    cfg = TeaMatchConfig(max_candidates=1000)
+    cand = training_candidates(feats, batch, teacher.cfg, cfg, torch.Generator().manual_seed(0))
+    assert 0 < len(cand["pix"]) <= 1000
+    # every candidate point belongs to its coarse pair's point patch
+    knn = batch["pcd_knn_indices"][cand["pcd_node"]]
+    assert bool((knn == cand["pt"][:, None]).any(1).all())
+    # at most fine_topk candidates per (pair, pixel)
+    key = cand["pair"] * 10**7 + cand["pix"]
+    assert int(torch.unique(key, return_counts=True)[1].max()) <= cfg.fine_topk
+
+
+def test_every_paper_ablation_row_is_a_valid_preset(tasks):
+    data, _, _ = tasks
+    for name in ABLATIONS:
+        assert TeaMatchTask(data, "cpu", dict(SMALL, ablation=name)).tm.validate()
+    with pytest.raises(ValueError, match="unknown ablation"):
+        TeaMatchTask(data, "cpu", {"ablation": "modes=colour"})
+
+
+def test_export_loads_into_the_teacher_with_identical_outputs(tasks, tmp_path):
+    from i2pbench_matchers.matr.model import MATR
+    from i2pbench_matchers.matr.teacher import TeacherMatcher, load_checkpoint
+    from i2pbench_matchers.teamatch.task import TeaMatchMatcher
+    from i2pbench.loader import PreparedPairs
+
+    data, teacher, state = tasks
+    tm = TeaMatchTask(data, "cpu", dict(SMALL, max_points_test=1500))
+    tm.load_state(state)
+    torch.manual_seed(0)
+    model = tm.build_model()
+    path = tmp_path / "tm.pt"
+    torch.save(tm.export(model), path)
+    loaded, ckpt = load_checkpoint(path)
+    assert not any(k.startswith("heads") for k in ckpt["model"])
+    assert sum(p.numel() for p in loaded.parameters()) == sum(p.numel() for p in MATR(tm.cfg).parameters())
+    pairs = PreparedPairs(data, "test", depth_to_matcher=True)
+    pair, _ = pairs.load(0)
+    a = TeacherMatcher(checkpoint=str(path)).setup("cpu").match(pair)
+    b = TeaMatchMatcher(checkpoint=str(path)).setup("cpu").match(pair)
+    assert np.array_equal(a.pixels, b.pixels) and np.array_equal(a.points, b.points)
+    assert np.array_equal(a.scores, b.scores)
+    heads = TeachabilityHeads(32, 64, TeaMatchConfig())
+    assert sum(p.numel() for p in heads.parameters()) > 0           # training-only parameters exist ...
+    assert len(ckpt["model"]) == len(MATR(tm.cfg).state_dict())     # ... and none are exported
