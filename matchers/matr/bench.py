@@ -5,7 +5,9 @@
 
 ``forward``: one 480x640 pair (a 7scenes-mini test pair when ``--data`` is given, else the shared
 fixture's input) with ``--points`` points, random weights: the model forward (both backbones,
-fusion, patch pyramid) and the coarse + fine matching, timed separately from the data pipeline
+fusion, patch pyramid; ``encode_s`` with the full-resolution fine map as in training) and
+``forward_and_matching_s``, the inference path (fine map at the stride-2 pixels patches sample,
+coarse + fine matching), plus the two backbones alone; timed separately from the data pipeline
 (pyramid, patches); median of ``--repeats`` after one warm-up, ``torch.set_num_threads`` fixed.
 ``train-step``: median time of a full training step (forward, losses, backward, Adam) of a preset
 on prepared train samples, excluding sample building (done by DataLoader workers in training);
@@ -63,9 +65,17 @@ def bench_forward(preset_name: str, points: int, repeats: int, threads: int, dat
     inp = build_input(rgb, pts, intr, cfg.input_config(), list(cfg.default_neighbor_limits), depth=depth)
     t_data = time.perf_counter() - t0
     b = inp.to_torch()
-    enc, full = [], []
+    enc, full, img_t, pcd_t = [], [], [], []
     with torch.no_grad():
         for i in range(repeats + 1):
+            t0 = time.perf_counter()
+            model.img_backbone(b["image"][None, None], 2)
+            t1 = time.perf_counter()
+            model.pcd_backbone(b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"])
+            t2 = time.perf_counter()
+            if i:
+                img_t.append(t1 - t0)
+                pcd_t.append(t2 - t1)
             t0 = time.perf_counter()
             model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"])
             t1 = time.perf_counter()
@@ -76,6 +86,7 @@ def bench_forward(preset_name: str, points: int, repeats: int, threads: int, dat
                 full.append(t2 - t1)
     res = {"preset": preset_name, "points": len(pts), "image": f"{rgb.shape[0]}x{rgb.shape[1]}", "threads": threads,
            "encode_s": statistics.median(enc), "forward_and_matching_s": statistics.median(full),
+           "image_backbone_s": statistics.median(img_t), "point_backbone_s": statistics.median(pcd_t),
            "data_pipeline_s": t_data, "correspondences": len(out["point_indices"]), "repeats": repeats}
     return res
 
@@ -119,9 +130,11 @@ def bench_match(checkpoint: str, data: str, pairs: int, repeats: int, threads: i
     for pair in loaded[:1]:
         for m in matchers.values():
             m.match(pair)  # warm-up
-    for _ in range(repeats):
+    names = list(matchers)
+    for rep in range(repeats):
         for pair in loaded:
-            for n, m in matchers.items():
+            for n in (names if rep % 2 == 0 else names[::-1]):   # alternate who goes first
+                m = matchers[n]
                 t0 = time.perf_counter()
                 m.match(pair)
                 times[n].append(time.perf_counter() - t0)
