@@ -39,6 +39,12 @@ class Matcher:
         self.device = device
         return self
 
+    @classmethod
+    def example_params(cls, workdir) -> dict:
+        """Parameters with which the conformance tests can run this matcher (e.g. a checkpoint
+        made in ``workdir``); matchers that need none return {}."""
+        return {}
+
     def match(self, pair: Pair, target: Target | None = None) -> Correspondences:  # pragma: no cover
         raise NotImplementedError
 

@@ -91,9 +91,9 @@ class _StepSamples(torch.utils.data.Dataset):
     def __getitem__(self, i):
         step, index, seed = self.plan[i]
         try:
-            return step, self.task.sample(index, seed), None
+            return step, self.task.sample(index, seed), None, seed
         except Exception as exc:  # a bad pair: counted and skipped by the loop
-            return step, None, f"{type(exc).__name__}: {exc}"
+            return step, None, f"{type(exc).__name__}: {exc}", seed
 
 
 def _collate(items):
@@ -250,8 +250,10 @@ class Trainer:
                 opt.zero_grad(set_to_none=True)
                 terms_sum: dict[str, float] = {}
                 bad = 0
-                for j, (_, batch, err) in enumerate(items):
-                    gen = torch.Generator().manual_seed(stable_seed("loss", self.s.seed, step, self.rank, j))
+                for _, batch, err, sample_seed in items:
+                    # the loss's draws follow the sample (global slot), not the rank: R processes
+                    # with batch B draw exactly what one process with batch B draws
+                    gen = torch.Generator().manual_seed(stable_seed("loss", sample_seed))
                     if batch is None:
                         bad += 1
                         loss = sum(p.sum() for p in model.parameters()) * 0.0  # still joins the all-reduce

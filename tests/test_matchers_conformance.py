@@ -1,5 +1,7 @@
 """Every registered matcher goes through the same checks (scikit-learn's parametrize_with_checks idea)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -21,12 +23,19 @@ def test_baselines_are_registered():
         matcher_class("oracel")
 
 
+def _pair_for(cls, pair, target):
+    """As the harness: matchers that declare uses_query_depth get the query depth."""
+    return dataclasses.replace(pair, depth=target.depth) if cls.uses_query_depth else pair
+
+
 @pytest.mark.parametrize("name", NAMES)
-def test_conformance(name):
+def test_conformance(name, tmp_path):
     cls = matcher_class(name)
     assert cls.name == name and cls.description
     pair, target, _ = box_scene(known_transform())
-    m = create_matcher(name).setup("cpu")
+    pair = _pair_for(cls, pair, target)
+    params = cls.example_params(tmp_path)
+    m = create_matcher(name, **params).setup("cpu")
     c = run(m, pair, target).check()
     assert isinstance(c, Correspondences) and len(c) > 0
     assert c.pixels.dtype == np.float32 and c.pixels.shape[1] == 2
@@ -38,21 +47,22 @@ def test_conformance(name):
     cloud = {tuple(p) for p in pair.points.tolist()}
     assert all(tuple(p) in cloud for p in c.points[:200].tolist())
     # deterministic under a seed
-    c2 = run(create_matcher(name).setup("cpu"), pair, target)
+    c2 = run(create_matcher(name, **params).setup("cpu"), pair, target)
     assert np.array_equal(c.pixels, c2.pixels) and np.array_equal(c.points, c2.points)
     # an empty cloud gives an empty result, not a crash
-    empty = Pair(pair.pair_id, pair.scene, pair.image, pair.intrinsics, np.zeros((0, 3), np.float32), None, pair.seed)
+    empty = Pair(pair.pair_id, pair.scene, pair.image, pair.intrinsics, np.zeros((0, 3), np.float32), pair.depth,
+                 pair.seed)
     assert len(run(m, empty, target).check()) == 0
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_no_ground_truth_reaches_ordinary_matchers(name, monkeypatch):
+def test_no_ground_truth_reaches_ordinary_matchers(name, monkeypatch, tmp_path):
     """The harness hands the Target only to matchers that declare uses_ground_truth (oracles)."""
     from i2pbench import predict as predict_mod
 
     seen = {}
     cls = matcher_class(name)
-    m = create_matcher(name).setup("cpu")
+    m = create_matcher(name, **cls.example_params(tmp_path)).setup("cpu")
     orig = m.match
 
     def spy(*args, **kwargs):
@@ -61,6 +71,6 @@ def test_no_ground_truth_reaches_ordinary_matchers(name, monkeypatch):
 
     m.match = spy
     pair, target, _ = box_scene()
-    predict_mod._timed_match(m, pair, target, "cpu")
+    predict_mod._timed_match(m, _pair_for(cls, pair, target), target, "cpu")
     assert seen["args"] == (2 if cls.uses_ground_truth else 1)
     assert not any(hasattr(pair, a) for a in ("cam_from_cloud", "target", "transform"))

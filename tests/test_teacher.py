@@ -149,6 +149,8 @@ def test_two_processes_follow_the_single_process_run(tiny_synthetic, tmp_path):
 
 
 def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
+    from i2pbench_matchers.matr.losses import LossConfig
+    from i2pbench_matchers.matr.pose_loss import pose_loss
     from i2pbench_matchers.matr.train_teacher import TeacherTask
 
     task = TeacherTask(tiny_synthetic[0] / "out", "cpu", {"max_points_train": 1500, "pose_weight": 1.0})
@@ -158,9 +160,21 @@ def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
     batch = task.sample(0, 0)
     terms = task.loss(model(*task.forward_inputs(batch, "cpu")), batch, torch.Generator().manual_seed(0))
     assert set(terms) >= {"loss", "coarse", "fine", "pose"} and torch.isfinite(terms["pose"])
-    terms["pose"].backward()
-    assert model.img_backbone.out_proj.conv.weight.grad.abs().sum() > 0
-    assert model.pcd_backbone.out_proj.weight.grad.abs().sum() > 0
+    # features that match every ground-truth pair: the soft assignment finds them, the weighted PnP
+    # lands near the truth (under the clip) and the gradient reaches both modalities' features
+    gt = dict(batch["gt"], points0=batch["points"][0])
+    h, w = batch["image"].shape
+    codes = torch.nn.functional.normalize(torch.randn(len(gt["pcd_corr"]), 16, generator=torch.Generator().manual_seed(1)), dim=1)
+    img = torch.zeros(h * w, 16)
+    img[gt["img_corr_rc"][:, 0] * w + gt["img_corr_rc"][:, 1]] = codes
+    pcd = torch.zeros(len(batch["points"][0]), 16)
+    pcd[gt["pcd_corr"]] = codes
+    img.requires_grad_(True)
+    pcd.requires_grad_(True)
+    value = pose_loss({"img_feats_f": img, "pcd_feats_f": pcd}, gt, batch, torch.Generator().manual_seed(0), LossConfig())
+    assert float(value) < 0.05                      # rotation (rad) + translation (m) error
+    value.backward()
+    assert img.grad.abs().sum() > 0 and pcd.grad.abs().sum() > 0
 
 
 def test_shipped_checkpoint_is_half_size_and_loads_strictly(matr_fixture, tmp_path):

@@ -134,7 +134,22 @@ class TeacherMatcher(Matcher):
         self.depth_mask = _as_bool(self.params.get("depth_mask", True))
         return self
 
+    @classmethod
+    def example_params(cls, workdir) -> dict:
+        """A random-weight ``cpu``-preset checkpoint (conformance tests); s > 0.5 so it matches."""
+        from pathlib import Path
+
+        path = Path(workdir) / f"{cls.name}-random-cpu.pt"
+        if not path.is_file():
+            torch.manual_seed(0)
+            cfg = preset("cpu")
+            torch.save({"format": CHECKPOINT_FORMAT, "config": cfg.to_dict(), "model": MATR(cfg).state_dict(),
+                        "neighbor_limits": list(cfg.default_neighbor_limits)}, path)
+        return {"checkpoint": str(path), "fine_threshold": 0.5}
+
     def match(self, pair: Pair) -> Correspondences:
+        if len(pair.points) == 0:
+            return Correspondences.empty()
         if self.depth_mask and pair.depth is None:
             raise ValueError("depth_mask needs the query depth; the harness gives it to matchers with uses_query_depth")
         pts = subsample_points(pair.points, self.max_points, pair.seed)
