@@ -9,6 +9,8 @@ configuration is the ``preset`` parameter (default ``paper``) and its neighbour 
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import torch
 
@@ -29,9 +31,14 @@ def _as_bool(v) -> bool:
 def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tuple[MATR, dict]:
     """(model in eval mode, checkpoint dict) from an i2pbench or an official 2D3D-MATR checkpoint."""
     try:
-        ckpt = torch.load(path, map_location=device, weights_only=False)
+        try:
+            ckpt = torch.load(path, map_location=device, weights_only=True)
+        except pickle.UnpicklingError:  # a checkpoint holding other Python objects (older trainers)
+            ckpt = torch.load(path, map_location=device, weights_only=False)
     except Exception as exc:  # truncated / not a torch file
         raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if isinstance(ckpt, dict) and "model" not in ckpt and ckpt and all(torch.is_tensor(v) for v in ckpt.values()):
+        ckpt = {"model": ckpt}   # a bare state dict (e.g. the reference fixture's state_dict.pt)
     if not isinstance(ckpt, dict) or "model" not in ckpt:
         raise ValueError(f"{path}: no 'model' state dict in the checkpoint")
     cfg = MATRConfig.from_dict(ckpt["config"]) if "config" in ckpt else preset(preset_name)
@@ -69,8 +76,9 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
     # patches sample every second pixel, so the fine map is only needed there (exact, faster)
     stride = 2 if h % 2 == 0 and w % 2 == 0 else 1
     f = model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"], stride)
+    pick = lambda v, default: default if v is None else v  # noqa: E731  (0 is a valid threshold)
     img_node, pcd_node, _ = coarse_matching(f["img_feats_c"], f["pcd_feats_c"], b["img_node_mask"], b["pcd_node_mask"],
-                                            coarse_k or cfg.coarse_k, coarse_threshold or cfg.coarse_threshold,
+                                            pick(coarse_k, cfg.coarse_k), pick(coarse_threshold, cfg.coarse_threshold),
                                             cfg.coarse_num_correspondences)
     gh, gw = cfg.grid_hw
     sizes = [(gh >> i) * (gw >> i) for i in range(3)]
@@ -79,8 +87,8 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
     wf = w // stride   # fine-map width; pixel (r, c) of the image is entry (r / s) * wf + c / s
     pix = [((p // w) // stride * wf + (p % w) // stride).to(device) for p in image_patch_pixels(h, w, cfg.grid_hw)]
     img_idx, pcd_idx, scores = fine_matching(f["img_feats_f"], f["pcd_feats_f"], img_node, pcd_node, levels, offsets,
-                                             pix, b["pcd_knn_indices"], b["pcd_knn_mask"], fine_k or cfg.fine_k,
-                                             fine_threshold or cfg.fine_threshold)
+                                             pix, b["pcd_knn_indices"], b["pcd_knn_mask"], pick(fine_k, cfg.fine_k),
+                                             pick(fine_threshold, cfg.fine_threshold))
     img_idx, pcd_idx = img_idx.cpu().numpy(), pcd_idx.cpu().numpy()
     img_idx = (img_idx // wf) * stride * w + (img_idx % wf) * stride   # back to full model-resolution pixels
     s = inp.scale
