@@ -161,6 +161,12 @@ def _parse_params(items: list[str]) -> dict:
     return out
 
 
+def _split_label(item: str) -> tuple[Path, str]:
+    """``DIR:LABEL`` -> (DIR, LABEL); a path that exists (or has no colon) keeps an empty label."""
+    path, _, label = item.partition(":") if ":" in item and not Path(item).exists() else (item, "", "")
+    return Path(path), label
+
+
 def _parse_shard(shard: Optional[str]) -> tuple[int, int]:
     import os
 
@@ -297,10 +303,7 @@ def report_cmd(
     """LaTeX tables (Tables 1, 2, 3, 7, 9 layouts) and figures from evaluated runs."""
     from .report import ReportError, write_report
 
-    parsed = []
-    for item in results:
-        path, _, label = item.partition(":") if ":" in item and not Path(item).exists() else (item, "", "")
-        parsed.append((Path(path), label or None))
+    parsed = [(path, label or None) for path, label in map(_split_label, results)]
     try:
         written = write_report(parsed, out, reported=reported, figures=figures)
     except ReportError as exc:
@@ -371,12 +374,11 @@ def plot_training_cmd(
     from .report_figures import learning_curves
 
     runs = []
-    for item in run:
-        path, _, label = item.partition(":") if ":" in item and not Path(item).exists() else (item, "", "")
-        if not (Path(path) / "train_log.csv").is_file():
+    for path, label in map(_split_label, run):
+        if not (path / "train_log.csv").is_file():
             console.print(f"[red]error:[/] {path}: no train_log.csv")
             raise typer.Exit(2)
-        runs.append((Path(path), label or Path(path).name))
+        runs.append((path, label or path.name))
     console.print(f"wrote {learning_curves(runs, out, smooth)}")
 
 

@@ -21,6 +21,15 @@ def stable_seed(*parts) -> int:
     return int.from_bytes(hashlib.sha256("/".join(map(str, parts)).encode()).digest()[:4], "little") >> 1
 
 
+def random_subset(points: np.ndarray, max_points: int, rng: np.random.Generator | int) -> np.ndarray:
+    """``max_points`` points drawn without replacement (original order kept); all when there are no
+    more than that or ``max_points`` is 0. ``rng``: a Generator or a seed."""
+    if not max_points or len(points) <= max_points:
+        return points
+    rng = np.random.default_rng(rng) if isinstance(rng, (int, np.integer)) else rng
+    return points[np.sort(rng.choice(len(points), max_points, replace=False))]
+
+
 def occlude(points: np.ndarray, ratio: float, seed: int, radius_m: float = OCCLUSION_RADIUS_M) -> np.ndarray:
     """Remove local structure: repeatedly delete every point within ``radius_m`` of a random
     remaining point until at least ``ratio`` of the points are gone (TEAMATCH.md).
@@ -81,9 +90,7 @@ class PreparedPairs:
     def points(self, row: dict) -> np.ndarray:
         """The cloud as matchers get it: seeded subsample to ``max_points``, then occlusion."""
         pts = np.load(self.folder / row["cloud_file"]).astype(np.float32)
-        if self.max_points and len(pts) > self.max_points:
-            rng = np.random.default_rng(stable_seed("subsample", row["pair_id"]))
-            pts = pts[np.sort(rng.choice(len(pts), self.max_points, replace=False))]
+        pts = random_subset(pts, self.max_points, stable_seed("subsample", row["pair_id"]))
         if self.occlusion > 0:
             pts = occlude(pts, self.occlusion, stable_seed("occlusion", row["pair_id"], self.occlusion))
         return pts

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from i2pbench.loader import PreparedPairs
+from i2pbench.loader import PreparedPairs, random_subset
 
 from .inputs import build_input
 from .model import MATR, preset
@@ -47,9 +47,8 @@ def _pair(data: str | None, points: int):
         rgb, depth, pts = np.repeat(g[..., None], 3, 2), z["depth"], z["points"]
         intr = Intrinsics.from_matrix(z["intrinsics"].astype(np.float64))
     rng = np.random.default_rng(0)
-    if len(pts) > points:
-        pts = pts[np.sort(rng.choice(len(pts), points, replace=False))]
-    elif len(pts) < points:  # top up with jittered copies so the count is the one asked for
+    pts = random_subset(pts, points, rng)
+    if len(pts) < points:  # top up with jittered copies so the count is the one asked for
         extra = pts[rng.integers(0, len(pts), points - len(pts))] + rng.normal(0, 0.005, (points - len(pts), 3))
         pts = np.concatenate([pts, extra.astype(np.float32)])
     return rgb, depth, pts.astype(np.float32), intr

@@ -14,6 +14,7 @@ import pickle
 import numpy as np
 import torch
 
+from i2pbench.loader import random_subset
 from i2pbench.matcher import Matcher
 from i2pbench.types import Correspondences, Pair
 
@@ -26,6 +27,15 @@ CHECKPOINT_FORMAT = "i2pbench-teacher-1"
 
 def _as_bool(v) -> bool:
     return str(v).lower() not in ("0", "false", "no")
+
+
+def cast_param(default, value):
+    """A ``--param`` value in the type of the field's default (bool from 0/false/no, tuples from "a,b")."""
+    if isinstance(default, bool):
+        return _as_bool(value)
+    if isinstance(default, tuple):
+        return tuple(type(default[0])(x) for x in str(value).split(",")) if isinstance(value, str) else tuple(value)
+    return type(default)(value)
 
 
 def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tuple[MATR, dict]:
@@ -49,14 +59,6 @@ def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tu
         raise ValueError(f"{path}: state dict does not fit the {'stored' if 'config' in ckpt else preset_name!r} "
                          f"configuration: {exc}") from exc
     return model.to(device).eval(), ckpt
-
-
-def subsample_points(points: np.ndarray, max_points: int, seed: int) -> np.ndarray:
-    """A seeded random subset of ``max_points`` (order kept); all points when max_points is 0."""
-    if not max_points or len(points) <= max_points:
-        return points
-    rng = np.random.default_rng(seed)
-    return points[np.sort(rng.choice(len(points), max_points, replace=False))]
 
 
 @torch.no_grad()
@@ -160,12 +162,11 @@ class TeacherMatcher(Matcher):
             return Correspondences.empty()
         if self.depth_mask and pair.depth is None:
             raise ValueError("depth_mask needs the query depth; the harness gives it to matchers with uses_query_depth")
-        pts = subsample_points(pair.points, self.max_points, pair.seed)
+        pts = random_subset(pair.points, self.max_points, pair.seed)
         inp = build_input(pair.image, pts, pair.intrinsics, self.model.cfg.input_config(), self.neighbor_limits,
                           depth=pair.depth if self.depth_mask else None)
-        opt = {k: self.params[k] for k in ("coarse_k", "fine_k") if k in self.params}
-        opt = {k: int(v) for k, v in opt.items()} | {k: float(self.params[k]) for k in
-                                                   ("coarse_threshold", "fine_threshold") if k in self.params}
+        kinds = {"coarse_k": int, "fine_k": int, "coarse_threshold": float, "fine_threshold": float}
+        opt = {k: kind(self.params[k]) for k, kind in kinds.items() if k in self.params}
         out = match_input(self.model, inp, self.device, **opt)
         return Correspondences(out["pixels_xy"], pts[out["point_indices"]], out["scores"],
                                {"patch_pairs": out["patch_pairs"], "pcd_nodes": out["pcd_nodes"]})

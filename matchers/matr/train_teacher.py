@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
-from i2pbench.loader import PreparedPairs, stable_seed
+from i2pbench.loader import PreparedPairs, random_subset, stable_seed
 from i2pbench.pyramid import calibrate_neighbor_limits
 
 from .inputs import build_input
 from .losses import LossConfig, teacher_loss
 from .model import MATR, preset
-from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, _as_bool, subsample_points
+from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, cast_param
 
 # per-preset optimisation defaults; the paper's are PROTOCOL.md section 7. The CPU preset sees
 # a few dozen pairs per epoch, so it decays more gently per epoch. Higher rates (3e-4, 1e-3)
@@ -55,15 +55,8 @@ class TeacherTask:
         if unknown:
             raise ValueError(f"unknown teacher parameters {sorted(unknown)}")
 
-        def cast(old, v):
-            if isinstance(old, bool):
-                return _as_bool(v)
-            if isinstance(old, tuple):
-                return tuple(type(old[0])(x) for x in str(v).split(",")) if isinstance(v, str) else tuple(v)
-            return type(old)(v)
-
-        self.cfg = replace(cfg, **{k: cast(getattr(cfg, k), v) for k, v in params.items() if k in mfields})
-        self.loss_cfg = replace(loss, **{k: cast(getattr(loss, k), v) for k, v in params.items() if k in lfields})
+        self.cfg = replace(cfg, **{k: cast_param(getattr(cfg, k), v) for k, v in params.items() if k in mfields})
+        self.loss_cfg = replace(loss, **{k: cast_param(getattr(loss, k), v) for k, v in params.items() if k in lfields})
         self.train_pairs = PreparedPairs(self.data, "train")
         if len(self.train_pairs) == 0:
             raise ValueError(f"{self.data}: no train pairs (see its summary.json)")
@@ -100,9 +93,8 @@ class TeacherTask:
                 return {"neighbor_limits": [int(v) for v in limits]}
         def clouds():
             for i, row in enumerate(self.train_pairs.rows):
-                pts = subsample_points(self.train_pairs.points(row), self.cfg.max_points_train,
-                                       stable_seed("calibrate", row["pair_id"]))
-                yield pts
+                yield random_subset(self.train_pairs.points(row), self.cfg.max_points_train,
+                                    stable_seed("calibrate", row["pair_id"]))
         limits = calibrate_neighbor_limits(clouds(), self.cfg.num_stages, self.cfg.base_voxel_m, self.cfg.base_radius_m)
         return {"neighbor_limits": limits}
 
@@ -118,9 +110,7 @@ class TeacherTask:
     def sample(self, index: int, seed: int) -> dict:
         rng = np.random.default_rng(seed)
         pair, target = self.train_pairs.load(index)
-        pts = pair.points
-        if self.cfg.max_points_train and len(pts) > self.cfg.max_points_train:
-            pts = pts[np.sort(rng.choice(len(pts), self.cfg.max_points_train, replace=False))]
+        pts = random_subset(pair.points, self.cfg.max_points_train, rng)
         inp = build_input(pair.image, pts, pair.intrinsics, self.input_cfg, self.neighbor_limits, depth=target.depth,
                           cam_from_cloud=target.cam_from_cloud, rng=rng)
         if len(inp.gt["pcd_corr"]) == 0:

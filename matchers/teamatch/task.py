@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 
 from i2pbench_matchers.matr.model import MATR
-from i2pbench_matchers.matr.teacher import TeacherMatcher
+from i2pbench_matchers.matr.teacher import TeacherMatcher, cast_param
 from i2pbench_matchers.matr.train_teacher import TeacherTask
 
 from .candidates import training_candidates
@@ -54,9 +54,7 @@ class TeaMatchTask(TeacherTask):
                 tm_params[k] = params.pop(k)
         super().__init__(data, preset_name, params)
         base = TeaMatchConfig()
-        cast = {k: (lambda v, t=type(getattr(base, k)): (str(v).lower() not in ("0", "false", "no")) if t is bool else t(v))
-                for k in tm_fields}
-        self.tm = replace(base, **{k: cast[k](v) for k, v in tm_params.items()}).validate()
+        self.tm = replace(base, **{k: cast_param(getattr(base, k), v) for k, v in tm_params.items()}).validate()
         self.ablation = ablation
 
     def config(self) -> dict:

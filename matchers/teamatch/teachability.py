@@ -108,6 +108,12 @@ def ridge_solution(h_teach: torch.Tensor, y_teach: torch.Tensor, lam: float) -> 
     return torch.cholesky_solve(h.T @ y, chol).reshape(-1)
 
 
+def project_xy(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    """(N, 3) camera-frame points -> (N, 2) pixels (x, y); depth clamped at 1e-6 m."""
+    z = q[:, 2].clamp(min=1e-6)
+    return torch.stack([k[0, 0] * q[:, 0] / z + k[0, 2], k[1, 1] * q[:, 1] / z + k[1, 2]], 1)
+
+
 def candidate_residuals(cand: dict, batch: dict, cfg: TeaMatchConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """Ground-truth residual r_j of every candidate and a validity mask: reprojection error of x_j
     against u_j in full-resolution pixels (default), or the 3D distance to the back-projected pixel
@@ -119,9 +125,7 @@ def candidate_residuals(cand: dict, batch: dict, cfg: TeaMatchConfig) -> tuple[t
     if cfg.inlier_residual == "3d":
         img = gt["img_points"][cand["pix"]]
         return (img - pts).norm(dim=1), img[:, 2] > 0
-    k = gt["intrinsics"]
-    z = pts[:, 2].clamp(min=1e-6)
-    proj = torch.stack([k[0, 0] * pts[:, 0] / z + k[0, 2], k[1, 1] * pts[:, 1] / z + k[1, 2]], 1)
+    proj = project_xy(pts, gt["intrinsics"])
     pix = torch.stack([(cand["pix"] % w).to(proj.dtype), (cand["pix"] // w).to(proj.dtype)], 1)
     return (proj - pix).norm(dim=1) * batch["scale"], pts[:, 2] > 1e-6
 
@@ -187,8 +191,6 @@ def _pose_term(p: torch.Tensor, cand: dict, meta: torch.Tensor, batch: dict, cfg
         return pose_loss_value(r, t, cam[:3, :3], cam[:3, 3]).to(p.dtype)
     with torch.no_grad():   # proxy: detached solve, gradient through the weights of its reprojection error
         r, t = weighted_pnp(pts, pixels, k, weights.detach(), cfg.pose_steps)
-        q = pts @ r.T + t
-        z = q[:, 2].clamp(min=1e-6)
-        proj = torch.stack([k[0, 0] * q[:, 0] / z + k[0, 2], k[1, 1] * q[:, 1] / z + k[1, 2]], 1)
+        proj = project_xy(pts @ r.T + t, k)
         err = torch.clamp(((proj - pixels).norm(dim=1) * batch["scale"] / cfg.inlier_delta_px) ** 2, max=1.0)
     return ((weights * err).sum() / (weights.sum() + 1e-8)).to(p.dtype)
