@@ -199,3 +199,23 @@ def test_training_log_gains_columns_for_terms_that_appear_later(tmp_path):
     Trainer._append_log(path, {"step": 2, "loss": 1.5, "teach": 0.3}, fields)
     rows = read_log(path)
     assert [r["step"] for r in rows] == [1, 2] and rows[1]["teach"] == 0.3 and np.isnan(rows[0]["teach"])
+
+
+def test_bf16_image_backbone_is_an_opt_in_approximation(matr_fixture, tmp_path):
+    sd, inp, out = matr_fixture
+    path = tmp_path / "official.pth"
+    torch.save({"model": sd}, path)
+    model, _ = load_checkpoint(path, "fixture")
+    x = _fixture_input(inp, out)
+    opt = dict(coarse_k=5, coarse_threshold=0.85, fine_k=2, fine_threshold=0.5)
+    fp = match_input(model, x, **opt)
+    bf = match_input(model, x, **opt, image_precision="bf16")
+    pairs = lambda r: {tuple(p) for p in r["patch_pairs"]}
+    corr = lambda r: {(tuple(p), i) for p, i in zip(r["pixels_xy"], r["point_indices"])}
+    shared_c = len(pairs(fp) & pairs(bf)) / len(pairs(fp))
+    shared_f = len(corr(fp) & corr(bf)) / len(corr(fp))
+    print(f"bf16 keeps {shared_c:.1%} of the coarse pairs and {shared_f:.1%} of the fine correspondences")
+    assert shared_c > 0.9 and shared_f > 0.7           # close to the reference, but not it
+    assert not (shared_c == 1 and shared_f == 1 and np.array_equal(fp["scores"], bf["scores"]))
+    with pytest.raises(ValueError, match="fp32 or bf16"):
+        match_input(model, x, image_precision="fp16")

@@ -12,6 +12,11 @@ coarse + fine matching), plus the two backbones alone; timed separately from the
 ``train-step``: median time of a full training step (forward, losses, backward, Adam) of a preset
 on prepared train samples, excluding sample building (done by DataLoader workers in training);
 ``--task teamatch`` the same with the teachability regulariser.
+``--precision bf16``: the opt-in bfloat16 image backbone, with the share of the fp32 run's coarse
+pairs and fine correspondences it keeps.
+``conv``: GMAC/s of the paper image backbone's 3x3 convolutions (float32, channels-last, bf16)
+against a float32 GEMM: the float32 convolution is already near the GEMM's rate, so a 2x faster
+float32 forward needs fewer multiplications, not a better kernel.
 ``match``: per-pair time of the ``teacher`` and ``teamatch`` plug-ins on one checkpoint.
 ``overfit``: fit one fixed sample and print the loss, fine recall and feature collapse (diagnostic).
 """
@@ -54,7 +59,11 @@ def _pair(data: str | None, points: int):
     return rgb, depth, pts.astype(np.float32), intr
 
 
-def bench_forward(preset_name: str, points: int, repeats: int, threads: int, data: str | None) -> dict:
+REFERENCE_FORWARD_S = 5.8   # the reference 2D3D-MATR, paper preset, 480x640, 25k points, 2 threads (brief)
+
+
+def bench_forward(preset_name: str, points: int, repeats: int, threads: int, data: str | None,
+                  precision: str = "fp32") -> dict:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = MATR(preset(preset_name)).eval()
@@ -68,7 +77,7 @@ def bench_forward(preset_name: str, points: int, repeats: int, threads: int, dat
     with torch.no_grad():
         for i in range(repeats + 1):
             t0 = time.perf_counter()
-            model.img_backbone(b["image"][None, None], 2)
+            model.image_maps(b["image"], 2, precision)
             t1 = time.perf_counter()
             model.pcd_backbone(b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"])
             t2 = time.perf_counter()
@@ -76,17 +85,28 @@ def bench_forward(preset_name: str, points: int, repeats: int, threads: int, dat
                 img_t.append(t1 - t0)
                 pcd_t.append(t2 - t1)
             t0 = time.perf_counter()
-            model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"])
+            model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"],
+                         image_precision=precision)
             t1 = time.perf_counter()
-            out = match_input(model, inp)
+            out = match_input(model, inp, image_precision=precision)
             t2 = time.perf_counter()
             if i:
                 enc.append(t1 - t0)
                 full.append(t2 - t1)
-    res = {"preset": preset_name, "points": len(pts), "image": f"{rgb.shape[0]}x{rgb.shape[1]}", "threads": threads,
-           "encode_s": statistics.median(enc), "forward_and_matching_s": statistics.median(full),
+    res = {"preset": preset_name, "precision": precision, "points": len(pts), "image": f"{rgb.shape[0]}x{rgb.shape[1]}",
+           "threads": threads, "encode_s": statistics.median(enc), "forward_and_matching_s": statistics.median(full),
            "image_backbone_s": statistics.median(img_t), "point_backbone_s": statistics.median(pcd_t),
            "data_pipeline_s": t_data, "correspondences": len(out["point_indices"]), "repeats": repeats}
+    if preset_name == "paper":
+        res["vs_reference_5.8s"] = res["forward_and_matching_s"] / REFERENCE_FORWARD_S
+    if precision != "fp32":   # how far the approximation moves the output (random weights)
+        with torch.no_grad():
+            ref = match_input(model, inp)
+        same = lambda r: {(tuple(p), i) for p, i in zip(r["pixels_xy"], r["point_indices"])}  # noqa: E731
+        res["fp32_coarse_pairs_kept"] = len({tuple(p) for p in ref["patch_pairs"]} & {tuple(p) for p in out["patch_pairs"]}) \
+            / max(len(ref["patch_pairs"]), 1)
+        res["fp32_fine_corr_kept"] = (len(same(ref) & same(out)) / len(ref["point_indices"])
+                                      if len(ref["point_indices"]) else "n/a (no fp32 correspondences)")
     return res
 
 
@@ -172,6 +192,49 @@ def overfit(data: str, lr: float, steps: int, threads: int, max_points: int = 30
     return rows
 
 
+def bench_conv(threads: int, repeats: int) -> list[dict]:
+    """Throughput of the paper image backbone's 3x3 convolutions against a plain float32 matrix
+    product, to show how close the direct convolution already is to the machine's float32 limit.
+    Layers: 128 ch at 480x640 (decoder1_2[0]), 256 ch at 240x320, 512 ch at 120x160 (decoder3_2[0])."""
+    import torch.nn.functional as F
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+
+    def med(f):
+        f()
+        ts = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t0)
+        return statistics.median(ts)
+
+    from torch.utils.flop_counter import FlopCounterMode
+
+    rows = []
+    with torch.no_grad():
+        a = torch.randn(2048, 2048)
+        gemm = 2048 ** 3 / med(lambda: a @ a) / 1e9
+        rows.append({"op": "sgemm 2048^3", "fp32_gmac_s": gemm})
+        # the work of the paper image backbone at inference (stride-2 fine map), counted by torch
+        model = MATR(preset("paper")).eval()
+        with FlopCounterMode(display=False) as fc:
+            model.image_maps(torch.zeros(480, 640), 2, "fp32")
+        gmac = fc.get_total_flops() / 2e9
+        rows.append({"op": "paper image backbone", "gmac": gmac, "at_sgemm_rate_s": gmac / gemm})
+        for c, h, w in ((128, 480, 640), (256, 240, 320), (512, 120, 160)):
+            x, wt = torch.randn(1, c, h, w), torch.randn(c, c, 3, 3) * 0.02
+            cl = x.contiguous(memory_format=torch.channels_last)
+            xb, wb = cl.bfloat16(), wt.bfloat16()
+            macs = c * c * 9 * h * w / 1e9
+            conv = lambda a, b: (lambda: F.conv2d(a, b, padding=1))  # noqa: E731  (binds this layer's tensors)
+            rows.append({"op": f"conv3x3 {c}ch {h}x{w}", "fp32_gmac_s": macs / med(conv(x, wt)),
+                         "fp32_channels_last_gmac_s": macs / med(conv(cl, wt)),
+                         "bf16_channels_last_gmac_s": macs / med(conv(xb, wb.contiguous(memory_format=torch.channels_last)))})
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -181,6 +244,7 @@ def main(argv=None):
     f.add_argument("--repeats", type=int, default=5)
     f.add_argument("--threads", type=int, default=2)
     f.add_argument("--data", default=None, help="prepared folder (default: the shared fixture input)")
+    f.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="image backbone arithmetic")
     t = sub.add_parser("train-step")
     t.add_argument("--preset", default="cpu")
     t.add_argument("--data", required=True)
@@ -192,6 +256,9 @@ def main(argv=None):
     o.add_argument("--lr", type=float, default=1e-4)
     o.add_argument("--steps", type=int, default=80)
     o.add_argument("--threads", type=int, default=2)
+    c = sub.add_parser("conv", help="3x3 convolution throughput vs float32 GEMM (GMAC/s)")
+    c.add_argument("--threads", type=int, default=2)
+    c.add_argument("--repeats", type=int, default=5)
     m = sub.add_parser("match")
     m.add_argument("--checkpoint", required=True)
     m.add_argument("--data", required=True)
@@ -202,11 +269,15 @@ def main(argv=None):
     if a.cmd == "overfit":
         overfit(a.data, a.lr, a.steps, a.threads)
         return
+    if a.cmd == "conv":
+        for row in bench_conv(a.threads, a.repeats):
+            print("  ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{v:<22}" for k, v in row.items()))
+        return
     if a.cmd == "match":
         for name, value in bench_match(a.checkpoint, a.data, a.pairs, a.repeats, a.threads).items():
             print(f"{name:>24}: {value:.4f}" if isinstance(value, float) else f"{name:>24}: {value}")
         return
-    res = bench_forward(a.preset, a.points, a.repeats, a.threads, a.data) if a.cmd == "forward" else \
+    res = bench_forward(a.preset, a.points, a.repeats, a.threads, a.data, a.precision) if a.cmd == "forward" else \
         bench_train_step(a.preset, a.data, a.repeats, a.threads, a.task)
     for k, v in res.items():
         print(f"{k:>24}: {v:.3f}" if isinstance(v, float) else f"{k:>24}: {v}")

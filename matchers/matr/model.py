@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass, fields
 
 import torch
@@ -109,14 +110,40 @@ class MATR(nn.Module):
         """Same as :meth:`encode` (so DistributedDataParallel, which hooks ``forward``, can wrap it)."""
         return self.encode(*inputs)
 
+    def image_maps(self, image: torch.Tensor, fine_stride: int, precision: str) -> list[torch.Tensor]:
+        if precision == "fp32":
+            return self.img_backbone(image[None, None], fine_stride)
+        if precision != "bf16":
+            raise ValueError(f"image_precision must be fp32 or bf16, got {precision!r}")
+        # oneDNN's bf16 convolutions are fastest with channels-last input *and* weights (else every
+        # call re-lays-out its input); GroupNorm stays float32 under autocast, so only the
+        # convolutions round to bfloat16
+        x = image[None, None].contiguous(memory_format=torch.channels_last)
+        with torch.autocast(image.device.type, dtype=torch.bfloat16):
+            maps = self._channels_last_image_backbone()(x, fine_stride)
+        return [m.float().contiguous() for m in maps]
+
+    def _channels_last_image_backbone(self) -> nn.Module:
+        """A channels-last copy of the image backbone, rebuilt whenever a weight changes. Kept in a
+        tuple so it is not a submodule (no state-dict keys, the float32 path is untouched)."""
+        key = tuple((p.data_ptr(), p._version, p.device) for p in self.img_backbone.parameters())
+        cached = getattr(self, "_cl_backbone", None)
+        if cached is None or cached[0] != key:
+            twin = copy.deepcopy(self.img_backbone).to(memory_format=torch.channels_last)
+            self._cl_backbone = (key, twin)
+        return self._cl_backbone[1]
+
     def encode(self, image: torch.Tensor, feats: torch.Tensor, points: list, neighbors: list, subsampling: list,
-               upsampling: list, fine_stride: int = 1) -> dict[str, torch.Tensor]:
+               upsampling: list, fine_stride: int = 1, image_precision: str = "fp32") -> dict[str, torch.Tensor]:
         """Features of one pair.
 
         Args:
             image: (H, W) mean-subtracted gray image. feats: (N0, 1) point features (ones).
             points, neighbors, subsampling, upsampling: the graph pyramid (i2pbench.pyramid).
             fine_stride: 2 = fine image features only at even rows / columns (inference; exact there).
+            image_precision: ``fp32`` (default, the reference's arithmetic) or ``bf16``: the image
+                backbone's convolutions in bfloat16 autocast, channels-last (an approximation offered
+                for speed on CPUs with AMX / bf16 units; its maps are returned as float32).
 
         Returns:
             ``img_feats_f`` (H*W, Cf) and ``pcd_feats_f`` (N0, Cf) L2-normalised fine features,
@@ -124,7 +151,7 @@ class MATR(nn.Module):
             (image nodes level by level, row-major), plus the raw maps for inspection.
         """
         gh, gw = self.cfg.grid_hw
-        img_maps = self.img_backbone(image[None, None], fine_stride)
+        img_maps = self.image_maps(image, fine_stride, image_precision)
         pcd_maps = self.pcd_backbone(feats, points, neighbors, subsampling, upsampling)
         tokens = F.interpolate(img_maps[3], size=(gh, gw), mode="bilinear", align_corners=True)[0].flatten(1).T
         hh, ww = torch.meshgrid(torch.linspace(0, 1, gh, device=image.device),

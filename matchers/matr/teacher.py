@@ -64,8 +64,9 @@ def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tu
 @torch.no_grad()
 def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int | None = None,
                 coarse_threshold: float | None = None, fine_k: int | None = None,
-                fine_threshold: float | None = None) -> dict[str, np.ndarray]:
-    """Coarse-to-fine matching of one prepared input (PROTOCOL.md section 6).
+                fine_threshold: float | None = None, image_precision: str = "fp32") -> dict[str, np.ndarray]:
+    """Coarse-to-fine matching of one prepared input (PROTOCOL.md section 6); ``image_precision``
+    as in :meth:`MATR.encode` (``bf16`` is an opt-in approximation, not the reference).
 
     Returns:
         ``pixels_xy`` (K, 2) full-resolution (x, y), ``point_indices`` (K,) into ``inp.points[0]``,
@@ -77,7 +78,8 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
     h, w = inp.image.shape
     # patches sample every second pixel, so the fine map is only needed there (exact, faster)
     stride = 2 if h % 2 == 0 and w % 2 == 0 else 1
-    f = model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"], stride)
+    f = model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"], stride,
+                     image_precision)
     pick = lambda v, default: default if v is None else v  # noqa: E731  (0 is a valid threshold)
     img_node, pcd_node, _ = coarse_matching(f["img_feats_c"], f["pcd_feats_c"], b["img_node_mask"], b["pcd_node_mask"],
                                             pick(coarse_k, cfg.coarse_k), pick(coarse_threshold, cfg.coarse_threshold),
@@ -99,6 +101,13 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
             "patch_pairs": torch.stack([img_node, pcd_node], 1).cpu().numpy(), "pcd_nodes": inp.points[-1]}
 
 
+def _precision(params: dict) -> str:
+    p = str(params.get("precision", "fp32")).lower()
+    if p not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be fp32 or bf16, got {params.get('precision')!r}")
+    return p
+
+
 class TeacherMatcher(Matcher):
     """2D3D-MATR (the teacher), pure PyTorch.
 
@@ -109,6 +118,9 @@ class TeacherMatcher(Matcher):
         coarse_k, coarse_threshold, fine_k, fine_threshold: override the configuration's.
         max_points: cloud subsample for the model (default: the configuration's ``max_points_test``).
         depth_mask: mask image patches without query depth, as the reference (default true).
+        precision: ``fp32`` (default: the reference's arithmetic) or ``bf16``: image backbone in
+            bfloat16 autocast, several times faster on CPUs with AMX; an approximation (see
+            reports/benchmarks.md for its effect), recorded in run.json like every param.
 
     The reference reads the query depth at inference only to drop image patches that have no
     depth pixel; the harness therefore gives this matcher the depth (``uses_query_depth``) and
@@ -126,6 +138,7 @@ class TeacherMatcher(Matcher):
         m.device, m.model, m.neighbor_limits = device, model, [int(v) for v in neighbor_limits]
         m.max_points = int(params.get("max_points", model.cfg.max_points_test))
         m.depth_mask = _as_bool(params.get("depth_mask", True))
+        m.precision = _precision(params)
         return m
 
     def setup(self, device: str = "cpu") -> "TeacherMatcher":
@@ -142,6 +155,7 @@ class TeacherMatcher(Matcher):
         mp = self.params.get("max_points")
         self.max_points = int(self.model.cfg.max_points_test if mp is None else mp)
         self.depth_mask = _as_bool(self.params.get("depth_mask", True))
+        self.precision = _precision(self.params)
         return self
 
     @classmethod
@@ -167,7 +181,7 @@ class TeacherMatcher(Matcher):
                           depth=pair.depth if self.depth_mask else None)
         kinds = {"coarse_k": int, "fine_k": int, "coarse_threshold": float, "fine_threshold": float}
         opt = {k: kind(self.params[k]) for k, kind in kinds.items() if k in self.params}
-        out = match_input(self.model, inp, self.device, **opt)
+        out = match_input(self.model, inp, self.device, **opt, image_precision=self.precision)
         return Correspondences(out["pixels_xy"], pts[out["point_indices"]], out["scores"],
                                {"patch_pairs": out["patch_pairs"], "pcd_nodes": out["pcd_nodes"]})
 
