@@ -84,11 +84,12 @@ class KPConv(nn.Module):
         m, h = neighbor_indices.shape
         pad_pts = torch.cat([s_points, torch.full_like(s_points[:1], self.INF)], 0)
         rel = gather_rows(pad_pts, neighbor_indices) - q_points.unsqueeze(1)        # (M, H, 3)
-        # per-coordinate squares summed in order: the same values as ((rel - k) ** 2).sum(-1)
-        # without the (M, H, K, 3) intermediate
-        kp = self.kernel_points
-        sq = (rel[..., 0:1] - kp[:, 0]) ** 2 + (rel[..., 1:2] - kp[:, 1]) ** 2 + (rel[..., 2:3] - kp[:, 2]) ** 2
-        influence = torch.clamp(1 - torch.sqrt(sq) / self.sigma, min=0.0).transpose(1, 2)  # (M, K, H)
+        # kernel point -> neighbour distances (M, K, H) in one fused pass, computed from the
+        # coordinate differences (not as |a|^2 + |b|^2 - 2ab, whose cancellation would move
+        # near-zero distances); geometry only, so no gradient flows here
+        kp = self.kernel_points.expand(m, -1, -1)
+        dist = torch.cdist(kp, rel, compute_mode="donot_use_mm_for_euclid_dist")
+        influence = dist.div_(-self.sigma).add_(1.0).clamp_(min=0.0)  # 1 - d / sigma, >= 0  (M, K, H)
         pad_feats = torch.cat([s_feats, torch.zeros_like(s_feats[:1])], 0)
         nb_feats = gather_rows(pad_feats, neighbor_indices)                          # (M, H, C)
         k, c, d = self.weights.shape
