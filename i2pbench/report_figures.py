@@ -119,14 +119,20 @@ def correspondence_view(entry, out_png: Path, max_lines: int = 300) -> Path:
 
 def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 25) -> Path:
     """Training curves of ``i2pbench train`` runs: every loss term of train_log.csv (running mean
-    over ``smooth`` steps) and the validation metrics of val.csv, one colour per run."""
+    over ``smooth`` steps) and the validation metrics of val.csv, one colour per run; a fourth
+    panel shows the regulariser's parts (``teach_*`` columns: TeaMatch) when a run logs them."""
     import pandas as pd
 
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for i, (run, label) in enumerate(runs):
+    logs = [pd.read_csv(Path(run) / "train_log.csv") for run, _ in runs]
+    extra = sorted({c for log in logs for c in log.columns if c.startswith("teach_") and c != "teach_skipped"})
+    fig, axes = plt.subplots(1, 4 if extra else 3, figsize=(17 if extra else 13, 3.6))
+    for i, ((run, label), log) in enumerate(zip(runs, logs)):
         colour = f"C{i}"
-        log = pd.read_csv(Path(run) / "train_log.csv")
+        for term, style in zip(extra, ("-", "--", ":", "-.")):
+            if term in log:
+                axes[3].plot(log["step"], log[term].rolling(smooth, min_periods=1).mean(), style, color=colour,
+                             label=f"{label} {term[len('teach_'):]}")
         for term, style in (("loss", "-"), ("coarse", "--"), ("fine", ":"), ("pose", "-.")):
             if term in log and log[term].abs().sum() > 0:
                 axes[0].plot(log["step"], log[term].rolling(smooth, min_periods=1).mean(), style, color=colour,
@@ -143,6 +149,8 @@ def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 2
     axes[0].set_ylabel("loss (running mean)")
     axes[1].set_ylabel("fine recall (%)")
     axes[2].set_ylabel("validation (%)")
+    if extra:
+        axes[3].set_ylabel("regulariser parts (running mean)")
     for ax in axes:
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)

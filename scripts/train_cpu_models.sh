@@ -2,7 +2,7 @@
 # The CPU-preset models shipped in checkpoints/ and the results in reports/teacher_cpu.md and
 # reports/teamatch_cpu.md: every command that made them, in order. 2 cores, torch threads 2.
 # Needs data/synthetic (`i2pbench prepare synthetic --out data/synthetic`) and data/7scenes-mini
-# (see scripts/example_reports.sh). About 1 h 45 min of CPU in all.
+# (see scripts/example_reports.sh). About 2 h 40 min of CPU in all.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 I=.venv/bin/i2pbench
@@ -27,16 +27,8 @@ $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini.pt -
 $I report --results runs/eval-teacher-cpu-mini:teacher-cpu --out reports/teacher_cpu/7scenes-mini
 $I plot-training --run runs/teacher-cpu-mini:teacher --out reports/figures/teacher_cpu_mini_curves.png
 
-# teacher vs TeaMatch, fine-tuned from the synthetic teacher: same init, budget, seed
-INIT=runs/teacher-cpu-synthetic/model.pt
-$I train teacher --data data/synthetic --preset cpu --out runs/teacher-ft-synthetic --threads 2 --init $INIT --max-steps 240 --val-every 5
-$I train teamatch --data data/synthetic --preset cpu --out runs/teamatch-ft-synthetic --threads 2 --init $INIT --max-steps 240 --val-every 5
-$I eval --matcher teacher --checkpoint runs/teacher-ft-synthetic/model.pt --data data/synthetic --out runs/eval-teacher-ft-synthetic --occlusion $OCC
-$I eval --matcher teamatch --checkpoint runs/teamatch-ft-synthetic/model.pt --data data/synthetic --out runs/eval-teamatch-ft-synthetic --occlusion $OCC
-$I report --results "runs/eval-teacher-ft-synthetic:teacher (+240 steps)" \
-    --results "runs/eval-teamatch-ft-synthetic:TeaMatch (+240 steps)" --out reports/teamatch_cpu/synthetic
-$I plot-training --run "runs/teacher-ft-synthetic:teacher +240" --run "runs/teamatch-ft-synthetic:TeaMatch +240" \
-    --out reports/figures/teamatch_ft_synthetic_curves.png --smooth 20
+# teacher vs TeaMatch (reports/teamatch_cpu.md): from scratch and fine-tuned, both benchmarks
+bash scripts/teamatch_comparison.sh
 
 # diagnostics quoted in reports/teacher_cpu.md
 $P -m i2pbench_matchers.matr.bench overfit --data data/synthetic --lr 1e-3 --steps 60

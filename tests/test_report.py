@@ -62,3 +62,26 @@ def test_mixed_protocol_versions_are_refused(two_runs, tmp_path):
             s.write_text(json.dumps(d))
     with pytest.raises(ReportError, match="different protocols"):
         write_report([(two_runs / "exact", None), (other, "other")], tmp_path / "out", figures=False)
+
+
+def test_learning_curves_add_a_panel_for_regulariser_terms(tmp_path):
+    import matplotlib.image as mpimg
+    import pandas as pd
+
+    from i2pbench.report_figures import learning_curves
+
+    steps = list(range(1, 31))
+    base = {"step": steps, "loss": [2.0 - s / 100 for s in steps], "coarse": [0.9] * 30, "fine": [1.0] * 30,
+            "fine_recall": [s / 300 for s in steps]}
+    runs = []
+    for name, extra in (("teacher", {}), ("teamatch", {"teach_corr": [0.01] * 30, "teach_inlier": [0.9] * 30,
+                                                       "teach_skipped": [0.0] * 30})):
+        run = tmp_path / name
+        run.mkdir()
+        pd.DataFrame(base | extra).to_csv(run / "train_log.csv", index=False)
+        pd.DataFrame({"step": [30], "ir": [0.01], "fmr": [0.0], "rr": [0.0], "pir": [0.05]}).to_csv(run / "val.csv", index=False)
+        runs.append((run, name))
+    plain = learning_curves(runs[:1], tmp_path / "plain.png", smooth=5)
+    both = learning_curves(runs, tmp_path / "both.png", smooth=5)
+    # 3 panels (13 in) without teach_* columns, 4 (17 in) with them, at 110 dpi
+    assert mpimg.imread(plain).shape[1] == 13 * 110 and mpimg.imread(both).shape[1] == 17 * 110
