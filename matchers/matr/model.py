@@ -111,6 +111,8 @@ class MATR(nn.Module):
         return self.encode(*inputs)
 
     def image_maps(self, image: torch.Tensor, fine_stride: int, precision: str) -> list[torch.Tensor]:
+        """The image backbone's four float32 maps for an (H, W) image (see ``ImageBackbone.forward``),
+        in float32 arithmetic (``fp32``, the reference) or with bfloat16 convolutions (``bf16``)."""
         if precision == "fp32":
             return self.img_backbone(image[None, None], fine_stride)
         if precision != "bf16":
