@@ -9,7 +9,6 @@ I=.venv/bin/i2pbench
 OCC=0.2,0.4,0.6
 T="--preset cpu --threads 2"
 
-done_run() { [ -f "$1/model.pt" ] && [ ! -f "$1/checkpoint.pt.tmp" ]; }
 train() {  # train NAME OUT ARGS...: trains, or resumes a killed run, or skips a finished one
     local name=$1 out=$2; shift 2
     if [ -f "$out/checkpoint.pt" ]; then $I train "$name" --out "$out" $T "$@" --resume

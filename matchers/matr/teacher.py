@@ -136,9 +136,7 @@ class TeacherMatcher(Matcher):
         """A set-up matcher around an in-memory model (validation during training)."""
         m = cls(**params)
         m.device, m.model, m.neighbor_limits = device, model, [int(v) for v in neighbor_limits]
-        m.max_points = int(params.get("max_points", model.cfg.max_points_test))
-        m.depth_mask = _as_bool(params.get("depth_mask", True))
-        m.precision = _precision(params)
+        m._read_run_params()
         return m
 
     def setup(self, device: str = "cpu") -> "TeacherMatcher":
@@ -152,11 +150,15 @@ class TeacherMatcher(Matcher):
         self.neighbor_limits = [int(v) for v in limits]
         if len(self.neighbor_limits) != self.model.cfg.num_stages:
             raise ValueError(f"neighbor_limits needs {self.model.cfg.num_stages} values, got {self.neighbor_limits}")
+        self._read_run_params()
+        return self
+
+    def _read_run_params(self) -> None:
+        """The per-pair options both set-ups share (the model must be in place)."""
         mp = self.params.get("max_points")
         self.max_points = int(self.model.cfg.max_points_test if mp is None else mp)
         self.depth_mask = _as_bool(self.params.get("depth_mask", True))
         self.precision = _precision(self.params)
-        return self
 
     @classmethod
     def example_params(cls, workdir) -> dict:
