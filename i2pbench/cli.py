@@ -333,10 +333,19 @@ def train_cmd(
     val_pairs: int = typer.Option(-1, help="validation pairs (-1 = preset, 0 = none)"),
     init: Optional[Path] = typer.Option(None, help="start from this checkpoint's weights (e.g. a teacher for teamatch)"),
     ablation: Optional[str] = typer.Option(None, help="named ablation, e.g. losses=corr+pose, split=random, modes=image"),
+    precision: str = typer.Option("fp32", help="forward arithmetic: fp32 (reference) or bf16 (autocast, float32 weights); "
+                                  "a resumed run keeps its own"),
+    time_budget: float = typer.Option(0.0, help="minutes of wall clock for this invocation, then checkpoint and stop "
+                                      "(continue with --resume); 0 = no limit"),
 ):
     """Train a matcher; under `torchrun` the same command runs DistributedDataParallel."""
     from .training import Trainer, TrainSettings, trainer_task
 
+    for opt_name, value in (("--max-steps", max_steps), ("--epochs", epochs), ("--batch", batch),
+                            ("--checkpoint-every", checkpoint_every), ("--val-every", val_every)):
+        if value < 0:
+            console.print(f"[red]error:[/] {opt_name} must be >= 0, got {value}")
+            raise typer.Exit(2)
     try:
         task_cls = trainer_task(name)
         params = _parse_params(param)
@@ -354,7 +363,7 @@ def train_cmd(
                               ("val_every_epochs", val_every, 0), ("val_pairs", val_pairs, -1)):
         if value != unset:
             s[key] = value
-    s |= {"workers": workers, "threads": threads}
+    s |= {"workers": workers, "threads": threads, "precision": precision, "time_budget_s": 60.0 * time_budget}
     try:
         summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
     except (FileExistsError, ValueError) as exc:

@@ -119,7 +119,12 @@ def _check_frame_task(args) -> dict:
 
 @dataclass
 class Window:
-    """25 consecutive valid frames of one split segment; its first frame is the image."""
+    """25 consecutive valid frames of one split segment.
+
+    Its first frame is the query image (the reference rule). ``queries`` lists the positions in
+    ``frames`` used as query images: ``[0]`` by default; a card's ``train_query_stride = k`` adds
+    every k-th frame of a train window (see :func:`query_positions`).
+    """
 
     scene: str
     sequence: str
@@ -127,6 +132,7 @@ class Window:
     frames: list[FrameRef]
     poses: list[np.ndarray]
     intrinsics: Intrinsics
+    queries: list[int] = field(default_factory=lambda: [0])
     key: str = ""
     n_points: int = 0
     ok: bool = False
@@ -143,23 +149,50 @@ class Window:
     def cloud_file(self) -> str:
         return f"{self.rel_dir}/cloud_bin_{self.first:06d}.npy"
 
+    def image_file_at(self, pos: int) -> str:
+        ext = Path(self.frames[pos].color_file).suffix
+        return f"{self.rel_dir}/color_{self.frames[pos].index:06d}{ext}"
+
+    def depth_file_at(self, pos: int) -> str:
+        return f"{self.rel_dir}/depth_{self.frames[pos].index:06d}.png"
+
     @property
     def image_file(self) -> str:
-        ext = Path(self.frames[0].color_file).suffix
-        return f"{self.rel_dir}/color_{self.first:06d}{ext}"
+        return self.image_file_at(0)
 
     @property
     def depth_file(self) -> str:
-        return f"{self.rel_dir}/depth_{self.first:06d}.png"
+        return self.depth_file_at(0)
+
+
+def query_positions(split: str, n_frames: int, pairs_cfg: dict) -> list[int]:
+    """Positions in a window of its query images.
+
+    The reference uses the first frame of each window (``image_frame = "first"``). For training
+    splits only, ``train_query_stride = k`` (k > 0) makes frames 0, k, 2k, ... of the window query
+    images too, each paired with the fragments of its segment by the same overlap rule; val and
+    test keep the first frame, so their pairs (and numbers) stay the reference's.
+    """
+    rule = pairs_cfg.get("image_frame", "first")
+    if rule != "first":
+        raise ValueError(f"protocol [pairs] image_frame = {rule!r}: only \"first\" is supported "
+                         "(use train_query_stride for more training queries)")
+    stride = pairs_cfg.get("train_query_stride", 0)
+    if not isinstance(stride, int) or isinstance(stride, bool) or stride < 0:
+        raise ValueError(f"protocol [pairs] train_query_stride = {stride!r}: expected an integer >= 0")
+    if split != "train" or stride == 0:
+        return [0]
+    return list(range(0, n_frames, stride))
 
 
 def build_windows(seq: SequenceRef, checks: dict[int, dict], frames_per_window: int,
-                  drop_partial: bool) -> tuple[list[Window], int]:
+                  drop_partial: bool, pairs_cfg: dict | None = None) -> tuple[list[Window], int]:
     """Cut a sequence into windows of consecutive valid frames that never cross a split boundary.
 
     Returns:
         windows, and the number of valid frames left in dropped partial windows.
     """
+    pairs_cfg = pairs_cfg or {}
     windows: list[Window] = []
     dropped = 0
     segment: list[FrameRef] = []
@@ -173,7 +206,8 @@ def build_windows(seq: SequenceRef, checks: dict[int, dict], frames_per_window: 
                 dropped += len(chunk)
                 continue
             poses = [np.asarray(checks[f.index]["pose"]) for f in chunk]
-            windows.append(Window(seq.scene, seq.sequence, segment_split, chunk, poses, seq.intrinsics))
+            windows.append(Window(seq.scene, seq.sequence, segment_split, chunk, poses, seq.intrinsics,
+                                  query_positions(segment_split, len(chunk), pairs_cfg)))
 
     for ref in seq.frames:
         split = seq.split_of_frame.get(ref.index)
@@ -197,6 +231,8 @@ def _window_key(w: Window, pairs_cfg: dict, dataset_cfg: dict) -> str:
         "fusion": {k: pairs_cfg.get(k) for k in ("fusion", "fusion_pixel_stride", "tsdf_voxel_m", "voxel_size_m")},
         "depth": {k: dataset_cfg.get(k) for k in ("depth_scale", "max_depth_m")},
     }
+    if w.queries != [0]:  # only then: folders prepared before the option keep their keys
+        payload["queries"] = w.queries
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
 
 
@@ -219,8 +255,9 @@ def _fuse_task(args) -> dict:
     if len(pts) == 0:
         return result | {"ok": False}
     # image files first, fragment second, sidecar last: the sidecar marks the window as finished
-    for src, dst in ((w.frames[0].color_file, w.image_file), (w.frames[0].depth_file, w.depth_file)):
-        atomic_write_bytes(out / dst, Path(src).read_bytes())
+    for q in w.queries:
+        for src, dst in ((w.frames[q].color_file, w.image_file_at(q)), (w.frames[q].depth_file, w.depth_file_at(q))):
+            atomic_write_bytes(out / dst, Path(src).read_bytes())
     atomic_save_npy(out / w.cloud_file, pts.astype(np.float32))
     atomic_write_text(out / w.cloud_file.replace(".npy", ".pose.txt"), format_matrix(w.poses[0]))
     atomic_write_json(out / w.cloud_file.replace(".npy", ".json"), {"key": w.key, "n_points": int(len(pts)),
@@ -357,7 +394,7 @@ def prepare(
             for seq in sequences:
                 ws, dropped = build_windows(seq, checks[(seq.scene, seq.sequence)],
                                             int(pairs_cfg.get("fragment_frames", 25)),
-                                            bool(pairs_cfg.get("drop_partial_window", True)))
+                                            bool(pairs_cfg.get("drop_partial_window", True)), pairs_cfg)
                 windows += ws
                 dropped_frames += dropped
             t0 = time.perf_counter()
@@ -393,7 +430,7 @@ def prepare(
                 groups.setdefault((w.scene, w.sequence, w.split), []).append(w)
             ov_params = {"radius": radius, "stride": stride, "threshold": threshold, "own": own,
                          "scale": scale, "max_depth": max_d}
-            candidates_of: list[tuple[Window, list[Window], Path, str]] = []
+            candidates_of: list[tuple[Window, int, list[Window], Path, str]] = []
             ov_todo = []
             ov_results: dict[int, list] = {}
             for ws in groups.values():
@@ -401,22 +438,25 @@ def prepare(
                 # same sequence and split is what "the image's sequence" means here
                 for img in ws:
                     cands = [c for c in ws if own or c is not img]
-                    key = hashlib.sha256(json.dumps(
-                        [ov_params, img.key, [c.key for c in cands]], sort_keys=True).encode()).hexdigest()[:20]
-                    cache_file = out / "cache" / "overlaps" / f"{img.scene}__{img.sequence}__{img.first:06d}.json"
-                    candidates_of.append((img, cands, cache_file, key))
-                    cached = json.loads(cache_file.read_text()) if cache_file.is_file() else None
-                    if cached and cached.get("key") == key:
-                        ov_results[len(candidates_of) - 1] = cached["overlaps"]
-                        continue
-                    inv_img = invert_rigid(img.poses[0])
-                    cand_args = [(str(out / c.cloud_file), (inv_img @ c.poses[0]).tolist()) for c in cands]
-                    ov_todo.append((len(candidates_of) - 1, (str(out / img.depth_file), img.intrinsics, scale,
-                                                             max_d, stride, radius, threshold, cand_args)))
+                    for q in img.queries:
+                        frame = img.frames[q].index
+                        key = hashlib.sha256(json.dumps(
+                            [ov_params, img.key, [c.key for c in cands]] + ([q] if q else []),
+                            sort_keys=True).encode()).hexdigest()[:20]
+                        cache_file = out / "cache" / "overlaps" / f"{img.scene}__{img.sequence}__{frame:06d}.json"
+                        candidates_of.append((img, q, cands, cache_file, key))
+                        cached = json.loads(cache_file.read_text()) if cache_file.is_file() else None
+                        if cached and cached.get("key") == key:
+                            ov_results[len(candidates_of) - 1] = cached["overlaps"]
+                            continue
+                        inv_img = invert_rigid(img.poses[q])
+                        cand_args = [(str(out / c.cloud_file), (inv_img @ c.poses[0]).tolist()) for c in cands]
+                        ov_todo.append((len(candidates_of) - 1, (str(out / img.depth_file_at(q)), img.intrinsics,
+                                                                 scale, max_d, stride, radius, threshold, cand_args)))
             computed = _run(pool, _overlap_task, [t for _, t in ov_todo], progress, "measuring overlaps")
             for (i, _), res in zip(ov_todo, computed):
                 ov_results[i] = res
-                img, _, cache_file, key = candidates_of[i]
+                cache_file, key = candidates_of[i][3:]
                 atomic_write_json(cache_file, {"key": key, "overlaps": res})
             timings["overlap_s"] = time.perf_counter() - t0
     finally:
@@ -427,8 +467,9 @@ def prepare(
     rows = []
     measured: list[float] = []
     culled = 0
-    for i, (img, cands, _, _) in enumerate(candidates_of):
-        inv_img = invert_rigid(img.poses[0])
+    for i, (img, q, cands, _, _) in enumerate(candidates_of):
+        inv_img = invert_rigid(img.poses[q])
+        frame = img.frames[q].index
         for c, ov in zip(cands, ov_results[i]):
             if ov is None:
                 culled += 1
@@ -437,10 +478,10 @@ def prepare(
             if ov < threshold:
                 continue
             rows.append({
-                "pair_id": f"{img.scene}-{img.sequence}-i{img.first:06d}-c{c.first:06d}",
+                "pair_id": f"{img.scene}-{img.sequence}-i{frame:06d}-c{c.first:06d}",
                 "scene": img.scene, "sequence": img.sequence, "split": img.split,
-                "image_frame": img.first, "cloud_frame": c.first,
-                "image_file": img.image_file, "depth_file": img.depth_file, "cloud_file": c.cloud_file,
+                "image_frame": frame, "cloud_frame": c.first,
+                "image_file": img.image_file_at(q), "depth_file": img.depth_file_at(q), "cloud_file": c.cloud_file,
                 "overlap": round(float(ov), 6),
                 "cloud_to_image": (inv_img @ c.poses[0]).tolist(),
                 "intrinsics": img.intrinsics.matrix.tolist(),
@@ -470,6 +511,7 @@ def prepare(
                       "points_min": min(npts) if npts else 0, "points_median": float(np.median(npts)) if npts else 0,
                       "points_max": max(npts) if npts else 0},
         "pairs": {s: sum(r["split"] == s for r in rows) for s in SPLITS} | {"total": len(rows)},
+        "query_images": {s: sum(len(w.queries) for w in good if w.split == s) for s in SPLITS},
         "candidates": {"total": len(measured) + culled, "measured": len(measured),
                        "culled_below_threshold": culled, "threshold": threshold},
         "overlap_histogram": {"bin_edges": HIST_BINS,

@@ -15,7 +15,12 @@ its model, its samples and its loss; this module owns everything else, the same 
   R processes follows the same trajectory as one process with ``batch`` B (up to float reduction
   order);
 - a sample that fails to load, or a non-finite gradient, skips that update and is counted in the
-  log, never stopping the run.
+  log, never stopping the run;
+- ``precision = "bf16"``: the model's forward runs under bfloat16 autocast (float32 master weights,
+  optimiser state and loss; the features are cast back to float32 before the loss), for CPUs with
+  AMX / AVX512-BF16 and for GPUs; ``fp32`` (default) is the reference arithmetic;
+- ``time_budget_s``: stop cleanly after this much wall-clock time (checkpoint and ``model.pt`` at
+  the step reached), so a long run proceeds in chunks: rerun the same command with ``--resume``.
 
 Task interface (duck-typed)::
 
@@ -35,6 +40,7 @@ Task interface (duck-typed)::
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -77,6 +83,48 @@ class TrainSettings:
     val_pairs: int = 8
     workers: int = 1                    # DataLoader processes building samples ahead (0 = inline)
     threads: int = 0                    # torch threads (0 = torch's default)
+    precision: str = "fp32"             # fp32 (reference) or bf16 (autocast forward, float32 weights)
+    time_budget_s: float = 0.0          # stop (checkpoint + export) after this wall time; 0 = none
+
+    def __post_init__(self):
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        if self.time_budget_s < 0 or not math.isfinite(self.time_budget_s):
+            raise ValueError(f"time budget must be a finite number >= 0, got {self.time_budget_s}")
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def autocast(precision: str, device: torch.device | str):
+    """The forward's arithmetic context: nothing for ``fp32``, bfloat16 autocast for ``bf16``."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    if precision == "bf16":
+        return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
+    raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+
+
+def prepare_for_precision(model: torch.nn.Module, precision: str) -> None:
+    """For ``bf16``: modules with a faster reduced-precision layout switch to it (the teacher's
+    image backbone goes channels-last through its ``set_channels_last``); values, parameters and
+    state-dict keys are unchanged."""
+    if precision != "bf16":
+        return
+    for m in model.modules():
+        if hasattr(m, "set_channels_last"):
+            m.set_channels_last(True)
+
+
+def to_float32(obj):
+    """Floating tensors of a (nested) dict / list / tuple cast to float32; the loss runs in float32."""
+    if isinstance(obj, torch.Tensor):
+        return obj.float() if obj.is_floating_point() and obj.dtype != torch.float32 else obj
+    if isinstance(obj, dict):
+        return {k: to_float32(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_float32(v) for v in obj)
+    return obj
 
 
 class _StepSamples(torch.utils.data.Dataset):
@@ -195,9 +243,11 @@ class Trainer:
             if ckpt.get("config") != self.task.config():
                 raise ValueError(f"{ck_path} was trained with another configuration:\n  {ckpt.get('config')}\n"
                                  f"now:\n  {self.task.config()}")
+            # what may change between chunks of one run; the rest (lr, seed, batch, precision, ...)
+            # is the run's own and comes from its checkpoint
             self.s = TrainSettings(**(ckpt["settings"] | {k: getattr(self.s, k) for k in
                                                           ("max_steps", "epochs", "workers", "threads",
-                                                           "val_pairs", "val_every_epochs")}))
+                                                           "val_pairs", "val_every_epochs", "time_budget_s")}))
         torch.manual_seed(self.s.seed)
         if ckpt is not None:
             self.task_state = ckpt["state"]
@@ -208,6 +258,7 @@ class Trainer:
         if ckpt is None and hasattr(self.task, "initialize"):
             self.task.initialize(model)   # e.g. fine-tuning from another checkpoint (fresh runs only)
         model = model.to(self.device)
+        prepare_for_precision(model, self.s.precision)
         opt = torch.optim.Adam(model.parameters(), lr=self.s.lr, weight_decay=self.s.weight_decay)
         sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1, gamma=self.s.lr_decay)
         start, log_rows = 0, 0
@@ -239,7 +290,8 @@ class Trainer:
                             TextColumn("{task.fields[info]}"), disable=not (self.show_progress and self.rank == 0))
         summary = {"start_step": start, "end_step": end, "skipped_samples": 0, "skipped_updates": 0}
         fields = None
-        t_last = time.perf_counter()
+        t_start = t_last = time.perf_counter()
+        done = start
         with progress:
             bar = progress.add_task(f"train {self.task.name}", total=end, completed=start, info="")
             step = start
@@ -259,7 +311,9 @@ class Trainer:
                         loss = sum(p.sum() for p in model.parameters()) * 0.0  # still joins the all-reduce
                         terms = {"loss": loss}
                     else:
-                        feats = net(*self.task.forward_inputs(batch, self.device))
+                        with autocast(self.s.precision, self.device):
+                            feats = net(*self.task.forward_inputs(batch, self.device))
+                        feats = to_float32(feats)
                         terms = self.task.loss(feats, batch, gen)
                         loss = terms["loss"]
                     (loss / per_rank).backward()
@@ -296,11 +350,24 @@ class Trainer:
                     import torch.distributed as dist
 
                     dist.barrier()
+                if self.s.time_budget_s and done < end and self._budget_spent(t_start):
+                    summary["stopped_by_time_budget"] = True
+                    break
         if self.rank == 0:
-            self._save_checkpoint(model, opt, sched, end, log_rows)
-            self._export(model, end)
-        summary |= {"checkpoint": str(ck_path), "model": str(self.out / "model.pt")}
+            self._save_checkpoint(model, opt, sched, done, log_rows)
+            self._export(model, done)
+        summary |= {"end_step": done, "planned_steps": end,
+                    "checkpoint": str(ck_path), "model": str(self.out / "model.pt")}
         return summary
+
+    def _budget_spent(self, t_start: float) -> bool:
+        """All ranks stop at the same step: rank 0's clock decides."""
+        spent = torch.tensor([float(time.perf_counter() - t_start >= self.s.time_budget_s)])
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.broadcast(spent, 0)
+        return bool(spent.item())
 
     def _validate(self, model, step: int, epoch: int):
         model.eval()

@@ -139,3 +139,36 @@ def test_rgbdv2_layouts_give_the_same_pairs(tmp_path, format_fixture):
         assert abs(ra["overlap"] - rb["overlap"]) < 0.01
         assert np.allclose(ra["cloud_to_image"], rb["cloud_to_image"], atol=2e-3)
         assert np.allclose(ra["intrinsics"], rb["intrinsics"])
+
+
+def test_train_query_stride_adds_training_queries_only(tmp_path, format_fixture):
+    """``train_query_stride = k``: every k-th frame of a train window is a query too, paired by the
+    same overlap rule; test windows keep the first frame, so test pairs equal the reference rule's."""
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(8))   # train
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-03", range(8))   # test
+    base = prepare(tmp_path / "raw", tmp_path / "base", card_with("7scenes", fragment_frames=4), workers=1,
+                   show_progress=False)
+    dense = prepare(tmp_path / "raw", tmp_path / "dense", card_with("7scenes", fragment_frames=4, train_query_stride=2),
+                    workers=1, show_progress=False)
+    by_id = lambda rows: {r["pair_id"]: r for r in rows}  # noqa: E731
+    b, d = by_id(base.pairs), by_id(dense.pairs)
+    assert {k: v for k, v in b.items()} == {k: d[k] for k in b}          # every reference pair, unchanged
+    extra = [r for k, r in d.items() if k not in b]
+    assert extra and all(r["split"] == "train" and r["image_frame"] % 4 == 2 for r in extra)
+    assert [k for k in d if d[k]["split"] == "test"] == [k for k in b if b[k]["split"] == "test"]
+    assert dense.summary["query_images"] == {"train": 4, "val": 0, "test": 2}
+    assert base.summary["query_images"] == {"train": 2, "val": 0, "test": 2}
+    for r in extra:
+        assert (tmp_path / "dense" / r["image_file"]).is_file() and (tmp_path / "dense" / r["depth_file"]).is_file()
+        # the pose is that of the query frame, not of its window's first frame
+        frame = r["image_frame"]
+        first = b[f"redkitchen-seq-01-i{frame - 2:06d}-c{r['cloud_frame']:06d}"]["cloud_to_image"] \
+            if f"redkitchen-seq-01-i{frame - 2:06d}-c{r['cloud_frame']:06d}" in b else None
+        if first is not None:
+            assert not np.allclose(first, r["cloud_to_image"])
+    with pytest.raises(ValueError, match="train_query_stride"):
+        prepare(tmp_path / "raw", tmp_path / "bad", card_with("7scenes", fragment_frames=4, train_query_stride=-1),
+                workers=1, show_progress=False)
+    with pytest.raises(ValueError, match="image_frame"):
+        prepare(tmp_path / "raw", tmp_path / "bad2", card_with("7scenes", fragment_frames=4, image_frame="middle"),
+                workers=1, show_progress=False)

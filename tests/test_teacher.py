@@ -219,3 +219,70 @@ def test_bf16_image_backbone_is_an_opt_in_approximation(matr_fixture, tmp_path):
     assert not (shared_c == 1 and shared_f == 1 and np.array_equal(fp["scores"], bf["scores"]))
     with pytest.raises(ValueError, match="fp32 or bf16"):
         match_input(model, x, image_precision="fp16")
+
+
+def test_time_budget_stops_cleanly_and_resume_finishes(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[0] / "out"
+    part = _train(data, tmp_path / "r", "--max-steps", "3", "--time-budget", "0.0001")   # 6 ms: one step
+    assert part.returncode == 0, part.stdout + part.stderr
+    ck = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
+    exported = torch.load(tmp_path / "r" / "model.pt", weights_only=False)
+    assert ck["step"] == 1 and exported["trained_steps"] == 1
+    assert len((tmp_path / "r" / "train_log.csv").read_text().splitlines()) == 2
+    rest = _train(data, tmp_path / "r", "--max-steps", "3", "--resume")
+    assert rest.returncode == 0, rest.stdout + rest.stderr
+    assert torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)["step"] == 3
+    assert len((tmp_path / "r" / "train_log.csv").read_text().splitlines()) == 4
+    bad = _train(data, tmp_path / "neg", "--max-steps", "-1")
+    assert bad.returncode == 2 and "--max-steps" in bad.stdout and not (tmp_path / "neg").exists()
+
+
+def test_bf16_training_keeps_float32_weights_and_its_precision_on_resume(tiny_synthetic, tmp_path):
+    data = tiny_synthetic[0] / "out"
+    one = _train(data, tmp_path / "bf", "--max-steps", "1", "--precision", "bf16", "--param", "photometric=1")
+    assert one.returncode == 0, one.stdout + one.stderr
+    two = _train(data, tmp_path / "bf", "--max-steps", "2", "--resume", "--param", "photometric=1")
+    assert two.returncode == 0, two.stdout + two.stderr
+    ck = torch.load(tmp_path / "bf" / "checkpoint.pt", weights_only=False)
+    assert ck["settings"]["precision"] == "bf16" and ck["step"] == 2
+    assert ck["config"]["sample"] == {"photometric": 1.0}
+    assert all(v.dtype == torch.float32 for v in ck["model"].values() if v.is_floating_point())
+    from i2pbench.training import read_log
+
+    rows = read_log(tmp_path / "bf" / "train_log.csv")
+    assert len(rows) == 2 and all(np.isfinite(r["loss"]) and r["update_skipped"] == 0 for r in rows)
+    # the exported weights load into the plain (contiguous, float32) model
+    model, _ = load_checkpoint(tmp_path / "bf" / "model.pt", "cpu")
+    assert not model.channels_last
+    typo = _train(data, tmp_path / "bad", "--max-steps", "1", "--precision", "fp16")
+    assert typo.returncode == 2 and "precision" in typo.stdout
+
+
+def test_photometric_jitter_changes_colours_only_and_is_seeded():
+    from i2pbench_matchers.matr.inputs import photometric_jitter
+
+    rgb = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    assert photometric_jitter(rgb, np.random.default_rng(1), 0.0) is rgb              # off: no draw, no change
+    a = photometric_jitter(rgb, np.random.default_rng(1), 1.0)
+    b = photometric_jitter(rgb, np.random.default_rng(1), 1.0)
+    c = photometric_jitter(rgb, np.random.default_rng(2), 1.0)
+    assert a.dtype == np.uint8 and a.shape == rgb.shape and np.array_equal(a, b) and not np.array_equal(a, c)
+    diff = np.abs(a.astype(int) - rgb.astype(int))
+    assert diff.mean() > 1 and diff.mean() < 60     # visible, not destroyed
+    # the structure survives: the jittered gray image still correlates with the original
+    ga, g0 = gray_image(a).ravel(), gray_image(rgb).ravel()
+    assert np.corrcoef(ga, g0)[0, 1] > 0.8
+
+
+def test_knn_interpolate_runs_under_bf16_autocast():
+    from i2pbench_matchers.matr.point_backbone import knn_interpolate
+
+    g = torch.Generator().manual_seed(0)
+    q, s = torch.rand(50, 3, generator=g), torch.rand(80, 3, generator=g)
+    feats = torch.rand(80, 16, generator=g)
+    idx = torch.randint(0, 81, (50, 6), generator=g)      # 80 = padding
+    ref = knn_interpolate(q, s, feats, idx)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        low = knn_interpolate(q, s, feats.bfloat16(), idx)
+    assert low.dtype == torch.bfloat16
+    assert torch.allclose(low.float(), ref, atol=2e-2)

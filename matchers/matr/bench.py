@@ -11,7 +11,8 @@ coarse + fine matching), plus the two backbones alone; timed separately from the
 (pyramid, patches); median of ``--repeats`` after one warm-up, ``torch.set_num_threads`` fixed.
 ``train-step``: median time of a full training step (forward, losses, backward, Adam) of a preset
 on prepared train samples, excluding sample building (done by DataLoader workers in training);
-``--task teamatch`` the same with the teachability regulariser.
+``--task teamatch`` the same with the teachability regulariser; ``--precision bf16`` the step with
+the forward under bfloat16 autocast (``i2pbench train --precision bf16``).
 ``--precision bf16``: the opt-in bfloat16 image backbone, with the share of the fp32 run's coarse
 pairs and fine correspondences it keeps.
 ``conv``: GMAC/s of the paper image backbone's 3x3 convolutions (float32, channels-last, bf16)
@@ -110,20 +111,24 @@ def bench_forward(preset_name: str, points: int, repeats: int, threads: int, dat
     return res
 
 
-def bench_train_step(preset_name: str, data: str, repeats: int, threads: int, task_name: str = "teacher") -> dict:
-    from i2pbench.training import trainer_task
+def bench_train_step(preset_name: str, data: str, repeats: int, threads: int, task_name: str = "teacher",
+                     precision: str = "fp32") -> dict:
+    from i2pbench.training import autocast, prepare_for_precision, to_float32, trainer_task
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     task = trainer_task(task_name)(data, preset_name)
     task.load_state(task.prepare_state())
     model = task.build_model()
+    prepare_for_precision(model, precision)  # as the trainer does
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
     samples = [task.sample(i % task.train_size(), i) for i in range(repeats + 1)]
     times = []
     for i, b in enumerate(samples):
         t0 = time.perf_counter()
-        terms = task.loss(model(*task.forward_inputs(b, "cpu")), b, torch.Generator().manual_seed(i))
+        with autocast(precision, "cpu"):
+            feats = model(*task.forward_inputs(b, "cpu"))
+        terms = task.loss(to_float32(feats), b, torch.Generator().manual_seed(i))
         opt.zero_grad()
         terms["loss"].backward()
         opt.step()
@@ -131,7 +136,8 @@ def bench_train_step(preset_name: str, data: str, repeats: int, threads: int, ta
             times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     task.sample(0, 0)
-    return {"task": task_name, "preset": preset_name, "threads": threads, "train_step_s": statistics.median(times),
+    return {"task": task_name, "preset": preset_name, "precision": precision, "threads": threads,
+            "train_step_s": statistics.median(times),
             "sample_build_s": time.perf_counter() - t0, "points": int(len(samples[0]["points"][0])),
             "image": "x".join(map(str, samples[0]["image"].shape)), "repeats": repeats}
 
@@ -251,6 +257,7 @@ def main(argv=None):
     t.add_argument("--repeats", type=int, default=5)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--task", default="teacher", help="teacher or teamatch (any registered trainer)")
+    t.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="forward arithmetic (autocast)")
     o = sub.add_parser("overfit", help="the collapse diagnostic of reports/teacher_cpu.md")
     o.add_argument("--data", required=True)
     o.add_argument("--lr", type=float, default=1e-4)
@@ -278,7 +285,7 @@ def main(argv=None):
             print(f"{name:>24}: {value:.4f}" if isinstance(value, float) else f"{name:>24}: {value}")
         return
     res = bench_forward(a.preset, a.points, a.repeats, a.threads, a.data, a.precision) if a.cmd == "forward" else \
-        bench_train_step(a.preset, a.data, a.repeats, a.threads, a.task)
+        bench_train_step(a.preset, a.data, a.repeats, a.threads, a.task, a.precision)
     for k, v in res.items():
         print(f"{k:>24}: {v:.3f}" if isinstance(v, float) else f"{k:>24}: {v}")
 

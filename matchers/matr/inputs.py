@@ -70,6 +70,28 @@ def augmentation_transform(points: np.ndarray, rng: np.random.Generator) -> np.n
     return aug
 
 
+def photometric_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: float = 1.0) -> np.ndarray:
+    """Training-time photometric augmentation of an (H, W, 3) uint8 image (not in the reference).
+
+    The usual colour jitter of learned matchers, drawn per sample, ranges scaled by ``strength``
+    (1 = the ranges below): per-channel gain U(1 - 0.05 s, 1 + 0.05 s) (white balance; it moves
+    the gray conversion), contrast about the image mean U(1 - 0.25 s, 1 + 0.25 s), brightness
+    U(-0.1 s, 0.1 s) (of the [0, 1] range), gamma exp(U(-0.25 s, 0.25 s)) and Gaussian sensor noise
+    with sigma U(0, 0.01 s). Geometry is untouched, so every ground truth stays valid. The gray
+    image is mean-subtracted later, so brightness acts through the clipping and the gamma.
+    """
+    if strength <= 0:
+        return rgb
+    s = float(strength)
+    x = np.asarray(rgb, np.float32) / 255.0
+    x = x * rng.uniform(1 - 0.05 * s, 1 + 0.05 * s, 3).astype(np.float32)
+    mean = float(x.mean())
+    x = (x - mean) * rng.uniform(1 - 0.25 * s, 1 + 0.25 * s) + mean + rng.uniform(-0.1 * s, 0.1 * s)
+    x = np.clip(x, 0.0, 1.0) ** np.float32(np.exp(rng.uniform(-0.25 * s, 0.25 * s)))
+    x = x + rng.normal(0.0, rng.uniform(0, 0.01 * s), x.shape).astype(np.float32)
+    return np.clip(np.round(x * 255.0), 0, 255).astype(np.uint8)
+
+
 def augment(points: np.ndarray, cam_from_cloud: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Augmented points (N, 3) float32 and the updated ground truth T_gt aug^-1, then uniform noise
     U(-2.5 mm, 2.5 mm) per coordinate (PROTOCOL.md section 3)."""

@@ -105,6 +105,16 @@ class MATR(nn.Module):
         self.transformer = CrossModalFusionModule(4 * cfg.image_init_dim, 16 * cfg.point_init_dim, cfg.hidden_dim,
                                                   cfg.hidden_dim, cfg.num_heads, cfg.blocks)
         self.img_pyramid = FeaturePyramid(cfg.hidden_dim)
+        self.channels_last = False
+
+    def set_channels_last(self, enabled: bool = True) -> None:
+        """Lay the image backbone's weights and input out channels-last. Training with
+        ``--precision bf16`` calls this: oneDNN's bfloat16 convolutions (and their backward) are
+        fast only in that layout (CPU-preset train step 1.27 s -> 0.81 s at 1 thread, against
+        1.12 s for bf16 in the default layout). Values are the same; only strides change."""
+        fmt = torch.channels_last if enabled else torch.contiguous_format
+        self.img_backbone.to(memory_format=fmt)
+        self.channels_last = enabled
 
     def forward(self, *inputs) -> dict[str, torch.Tensor]:
         """Same as :meth:`encode` (so DistributedDataParallel, which hooks ``forward``, can wrap it)."""
@@ -114,7 +124,10 @@ class MATR(nn.Module):
         """The image backbone's four float32 maps for an (H, W) image (see ``ImageBackbone.forward``),
         in float32 arithmetic (``fp32``, the reference) or with bfloat16 convolutions (``bf16``)."""
         if precision == "fp32":
-            return self.img_backbone(image[None, None], fine_stride)
+            x = image[None, None]
+            if self.channels_last:  # explicit: a 1-channel input is ambiguous about its layout
+                x = x.contiguous(memory_format=torch.channels_last)
+            return self.img_backbone(x, fine_stride)
         if precision != "bf16":
             raise ValueError(f"image_precision must be fp32 or bf16, got {precision!r}")
         # oneDNN's bf16 convolutions are fastest with channels-last input *and* weights (else every

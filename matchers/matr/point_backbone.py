@@ -159,10 +159,14 @@ def knn_interpolate(q_points, s_points, s_feats, neighbor_indices, eps: float = 
     w = torch.where(valid, 1.0 / (sq + eps), torch.zeros_like(sq))
     w = w / (w.sum(-1, keepdim=True) + eps)
     crow = torch.arange(0, m * h + 1, h, device=idx.device)
-    with warnings.catch_warnings():
+    # the CSR product has no bfloat16 kernel: under autocast (training with --precision bf16) it
+    # runs in float32 and the result keeps the features' dtype
+    dtype = s_feats.dtype
+    feats32 = s_feats.float()
+    with warnings.catch_warnings(), torch.autocast(s_feats.device.type, enabled=False):
         warnings.simplefilter("ignore")  # "sparse CSR support is in beta"
-        weights = torch.sparse_csr_tensor(crow, idx.reshape(-1), w.reshape(-1).to(s_feats.dtype), (m, n))
-        return torch.sparse.mm(weights, s_feats)
+        weights = torch.sparse_csr_tensor(crow, idx.reshape(-1), w.reshape(-1).float(), (m, n))
+        return torch.sparse.mm(weights, feats32).to(dtype)
 
 
 class PointBackbone(nn.Module):

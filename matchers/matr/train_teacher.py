@@ -3,13 +3,14 @@
 Samples follow PROTOCOL.md section 3: the train clouds are subsampled to the preset's
 ``max_points_train`` (seeded per step), augmented (rotation about the centroid, translation, 2.5 mm
 noise; the ground truth updated), and the pixel-point and patch ground truth is computed on the
-augmented cloud. Neighbour limits are calibrated once on train clouds (the reference's rule) and
+augmented cloud. ``--param photometric=S`` adds photometric jitter of the image (not in the
+reference; off by default). Neighbour limits are calibrated once on train clouds (the reference's rule) and
 stored in every checkpoint.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from i2pbench.loader import PreparedPairs, random_subset, stable_seed
 from i2pbench.pyramid import calibrate_neighbor_limits
 
-from .inputs import build_input
+from .inputs import build_input, photometric_jitter
 from .losses import LossConfig, teacher_loss
 from .model import MATR, preset
 from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, cast_param
@@ -33,12 +34,24 @@ SETTINGS = {
 }
 
 
+@dataclass(frozen=True)
+class SampleConfig:
+    """Sample-building options beyond the reference's augmentation (off by default).
+
+    ``photometric``: strength of the photometric jitter of the query image
+    (:func:`.inputs.photometric_jitter`; 0 = none, the reference; 1 = its documented ranges).
+    """
+
+    photometric: float = 0.0
+
+
 class TeacherTask:
     """2D3D-MATR training on a prepared folder.
 
-    Params (``--param k=v``): any MATRConfig field (e.g. ``max_points_train=6000``) and any
-    LossConfig field (e.g. ``coarse_negative_rule=fixed``); ``init`` (``--init``) starts a fresh run
-    from a checkpoint's weights and neighbour limits.
+    Params (``--param k=v``): any MATRConfig field (e.g. ``max_points_train=6000``), any
+    LossConfig field (e.g. ``coarse_negative_rule=fixed``) and any SampleConfig field (e.g.
+    ``photometric=1``); ``init`` (``--init``) starts a fresh run from a checkpoint's weights and
+    neighbour limits.
     """
 
     name = "teacher"
@@ -50,13 +63,18 @@ class TeacherTask:
         self.init = params.pop("init", None)   # start from this checkpoint's weights (fresh runs)
         cfg = preset(preset_name)
         loss = LossConfig()
-        mfields, lfields = set(asdict(cfg)), set(asdict(loss))
-        unknown = set(params) - mfields - lfields
+        sample_cfg = SampleConfig()
+        mfields, lfields, sfields = set(asdict(cfg)), set(asdict(loss)), set(asdict(sample_cfg))
+        unknown = set(params) - mfields - lfields - sfields
         if unknown:
             raise ValueError(f"unknown teacher parameters {sorted(unknown)}")
 
         self.cfg = replace(cfg, **{k: cast_param(getattr(cfg, k), v) for k, v in params.items() if k in mfields})
         self.loss_cfg = replace(loss, **{k: cast_param(getattr(loss, k), v) for k, v in params.items() if k in lfields})
+        self.sample_cfg = replace(sample_cfg, **{k: cast_param(getattr(sample_cfg, k), v)
+                                                 for k, v in params.items() if k in sfields})
+        if not (0.0 <= self.sample_cfg.photometric <= 4.0):
+            raise ValueError(f"photometric must be in [0, 4], got {self.sample_cfg.photometric}")
         self.train_pairs = PreparedPairs(self.data, "train")
         if len(self.train_pairs) == 0:
             raise ValueError(f"{self.data}: no train pairs (see its summary.json)")
@@ -68,9 +86,12 @@ class TeacherTask:
         return dict(SETTINGS.get(preset_name, SETTINGS["paper"]))
 
     def config(self) -> dict:
-        return {"preset": self.preset_name, "model": self.cfg.to_dict(), "loss": asdict(self.loss_cfg),
-                "data": str(self.data.resolve()), "train_pairs": len(self.train_pairs),
-                "protocol": self.train_pairs.protocol.name, "init": self.init}
+        cfg = {"preset": self.preset_name, "model": self.cfg.to_dict(), "loss": asdict(self.loss_cfg),
+               "data": str(self.data.resolve()), "train_pairs": len(self.train_pairs),
+               "protocol": self.train_pairs.protocol.name, "init": self.init}
+        if self.sample_cfg != SampleConfig():  # only when set: runs from before the option still resume
+            cfg["sample"] = asdict(self.sample_cfg)
+        return cfg
 
     def _init_checkpoint(self):
         from .teacher import load_checkpoint
@@ -111,7 +132,8 @@ class TeacherTask:
         rng = np.random.default_rng(seed)
         pair, target = self.train_pairs.load(index)
         pts = random_subset(pair.points, self.cfg.max_points_train, rng)
-        inp = build_input(pair.image, pts, pair.intrinsics, self.input_cfg, self.neighbor_limits, depth=target.depth,
+        image = photometric_jitter(pair.image, rng, self.sample_cfg.photometric)  # no draw when 0
+        inp = build_input(image, pts, pair.intrinsics, self.input_cfg, self.neighbor_limits, depth=target.depth,
                           cam_from_cloud=target.cam_from_cloud, rng=rng)
         if len(inp.gt["pcd_corr"]) == 0:
             raise ValueError(f"{pair.pair_id}: no ground-truth pixel-point pairs")
