@@ -90,7 +90,9 @@ def prepare_rgbdv2(
 
 @prepare_app.command("synthetic")
 def prepare_synthetic(
-    out: Path = typer.Option(Path("data/synthetic"), help="output folder; raw renders go to OUT/raw"),
+    out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>); raw renders go to OUT/raw"),
+    protocol: str = typer.Option("synthetic", help="card: synthetic (small, the demo's) or synthetic-train "
+                                 "(training scale: fine surface detail, 5x train queries, 2 unseen test rooms)"),
     scenes: Optional[int] = typer.Option(None, help="number of rooms (card default 3)"),
     seed: Optional[int] = typer.Option(None, help="generator seed (card default 0)"),
     frames: Optional[int] = typer.Option(None, help="frames per sequence (card default 100)"),
@@ -104,18 +106,26 @@ def prepare_synthetic(
     from .datasets.synthetic import SyntheticConfig, render_dataset
     from .protocol import load_protocol
 
-    card = load_protocol("synthetic")
-    cfg = SyntheticConfig.from_protocol(card, scenes=scenes, seed=seed, frames=frames, sequences=sequences,
-                                        misregistration=misregistration or None)
+    try:
+        card = load_protocol(protocol)
+        if "synthetic" not in card.data:
+            raise ValueError(f"protocol {protocol!r} has no [synthetic] section (try synthetic or synthetic-train)")
+        cfg = SyntheticConfig.from_protocol(card, scenes=scenes, seed=seed, frames=frames, sequences=sequences,
+                                            misregistration=misregistration or None)
+    except (FileNotFoundError, ValueError) as exc:
+        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        raise typer.Exit(2) from None
+    out = out or Path("data") / Path(protocol).stem
     raw = out / "raw"
     stats = render_dataset(raw, cfg, workers=workers)
     console.print(f"rendered {stats['frames']} frames ({stats['rendered']} new) in {stats['seconds']:.1f} s "
-                  f"-> {raw}")
-    _run_prepare(raw, out, "synthetic", workers, export_matr_metadata)
+                  f"= {stats['frames_per_s']:.1f} frames/s -> {raw}")
+    _run_prepare(raw, out, protocol, workers, export_matr_metadata)
     if figures is not None:
         from .figures import contact_sheet
 
-        path = contact_sheet(out, figures / "synthetic_contact_sheet.png", title="i2pbench synthetic benchmark")
+        path = contact_sheet(out, figures / f"{Path(protocol).stem}_contact_sheet.png",
+                             title=f"i2pbench {Path(protocol).stem} benchmark")
         console.print(f"contact sheet: {path}")
 
 
@@ -337,12 +347,14 @@ def train_cmd(
                                   "a resumed run keeps its own"),
     time_budget: float = typer.Option(0.0, help="minutes of wall clock for this invocation, then checkpoint and stop "
                                       "(continue with --resume); 0 = no limit"),
+    snapshot_every: int = typer.Option(0, help="also export OUT/snapshots/model-stepNNNNNN.pt every N steps (0 = none)"),
 ):
     """Train a matcher; under `torchrun` the same command runs DistributedDataParallel."""
     from .training import Trainer, TrainSettings, trainer_task
 
     for opt_name, value in (("--max-steps", max_steps), ("--epochs", epochs), ("--batch", batch),
-                            ("--checkpoint-every", checkpoint_every), ("--val-every", val_every)):
+                            ("--checkpoint-every", checkpoint_every), ("--val-every", val_every),
+                            ("--snapshot-every", snapshot_every)):
         if value < 0:
             console.print(f"[red]error:[/] {opt_name} must be >= 0, got {value}")
             raise typer.Exit(2)
@@ -363,7 +375,11 @@ def train_cmd(
                               ("val_every_epochs", val_every, 0), ("val_pairs", val_pairs, -1)):
         if value != unset:
             s[key] = value
-    s |= {"workers": workers, "threads": threads, "precision": precision, "time_budget_s": 60.0 * time_budget}
+    if not (time_budget >= 0 and time_budget < float("inf")):
+        console.print(f"[red]error:[/] --time-budget must be a number of minutes >= 0, got {time_budget}")
+        raise typer.Exit(2)
+    s |= {"workers": workers, "threads": threads, "precision": precision, "time_budget_s": 60.0 * time_budget,
+          "snapshot_every": snapshot_every}
     try:
         summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
     except (FileExistsError, ValueError) as exc:

@@ -27,7 +27,7 @@ def contact_sheet(prepared: str | Path, out_png: str | Path, title: str = "", n_
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .prepare import read_pairs
+    from .manifest import read_pairs
 
     prepared = Path(prepared)
     rows = read_pairs(prepared)

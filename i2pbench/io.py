@@ -186,3 +186,41 @@ def atomic_save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
 def format_matrix(m: np.ndarray) -> str:
     """Text form of a matrix, one row per line, full float64 precision (deterministic)."""
     return "\n".join(" ".join(repr(float(v)) for v in row) for row in np.asarray(m)) + "\n"
+
+
+class UntrustedFileError(ValueError):
+    """A torch file that would need arbitrary unpickling to load (refused)."""
+
+
+def load_torch_file(path: str | Path, map_location: str = "cpu", what: str = "checkpoint") -> Any:
+    """Load a ``.pt`` file with torch's weights-only unpickler, never the general one.
+
+    Checkpoints are files people download from strangers, and a general unpickle runs whatever
+    code the file names. Tensors, dicts, lists, numbers and strings (all i2pbench and official
+    2D3D-MATR checkpoints need) load; anything else is refused.
+
+    Raises:
+        FileNotFoundError: no such file. IsADirectoryError: a folder was given.
+        UntrustedFileError: the file holds other Python objects (refused, with what it named).
+        ValueError: truncated or not a torch file (the message names the file).
+    """
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a directory, expected a {what} file (.pt / .pth)")
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such {what} file")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else type(exc).__name__
+        raise UntrustedFileError(
+            f"{path}: refused: this {what} holds Python objects other than tensors and plain types, and "
+            f"i2pbench never unpickles those (loading them could run code). If you trust its source, "
+            f"re-save just its weights elsewhere: torch.save({{'model': torch.load(p, weights_only=False)"
+            f"['model']}}, 'clean.pt'). ({first})") from None
+    except Exception as exc:  # truncated, not a zip / torch file, ...
+        raise ValueError(f"{path}: not a readable {what} ({type(exc).__name__}: {exc})") from None

@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .io import depth_to_metres, read_color, read_depth_raw
-from .prepare import read_pairs
+from .manifest import read_pairs
 from .protocol import Protocol, load_protocol
 from .types import Intrinsics, Pair, Target
 

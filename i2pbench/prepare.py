@@ -41,6 +41,7 @@ from .io import (
     FrameError, atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text,
     depth_to_metres, format_matrix, read_color, read_depth_raw, read_pose,
 )
+
 from .overlap import FragmentIndex
 from .protocol import Protocol
 from .types import FrameRef, Intrinsics, SequenceRef, SkipRecord
@@ -548,15 +549,3 @@ def export_reference_metadata(out: Path, rows: list[dict]) -> list[Path]:
         atomic_write_bytes(path, pickle.dumps(items, protocol=4))
         written.append(path)
     return written
-
-
-def read_pairs(folder: str | Path) -> list[dict]:
-    """Read a prepared folder's ``pairs.jsonl`` (matrices as numpy arrays)."""
-    rows = []
-    with open(Path(folder) / "pairs.jsonl") as fh:
-        for line in fh:
-            r = json.loads(line)
-            r["cloud_to_image"] = np.asarray(r["cloud_to_image"])
-            r["intrinsics"] = np.asarray(r["intrinsics"])
-            rows.append(r)
-    return rows

@@ -20,7 +20,8 @@ its model, its samples and its loss; this module owns everything else, the same 
   optimiser state and loss; the features are cast back to float32 before the loss), for CPUs with
   AMX / AVX512-BF16 and for GPUs; ``fp32`` (default) is the reference arithmetic;
 - ``time_budget_s``: stop cleanly after this much wall-clock time (checkpoint and ``model.pt`` at
-  the step reached), so a long run proceeds in chunks: rerun the same command with ``--resume``.
+  the step reached), so a long run proceeds in chunks: rerun the same command with ``--resume``;
+  ``snapshot_every``: keep ``snapshots/model-stepNNNNNN.pt`` exports along the way (scaling curves).
 
 Task interface (duck-typed)::
 
@@ -54,7 +55,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .io import atomic_write_bytes, atomic_write_json
+from .io import atomic_write_bytes, atomic_write_json, load_torch_file
 from .loader import stable_seed
 
 GROUP = "i2pbench.trainers"
@@ -85,6 +86,7 @@ class TrainSettings:
     threads: int = 0                    # torch threads (0 = torch's default)
     precision: str = "fp32"             # fp32 (reference) or bf16 (autocast forward, float32 weights)
     time_budget_s: float = 0.0          # stop (checkpoint + export) after this wall time; 0 = none
+    snapshot_every: int = 0             # also export snapshots/model-stepNNNNNN.pt every N steps; 0 = none
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:
@@ -152,6 +154,7 @@ class Trainer:
     """Runs (or resumes) one training run into ``out``.
 
     Files: ``out/checkpoint.pt`` (latest, full state), ``out/model.pt`` (inference export),
+    ``out/snapshots/model-stepNNNNNN.pt`` (exports every ``snapshot_every`` steps),
     ``out/train_log.csv``, ``out/val.csv``, ``out/run.json`` (task config and settings).
     """
 
@@ -220,11 +223,11 @@ class Trainer:
         torch.save(ckpt, buf)
         atomic_write_bytes(self.out / "checkpoint.pt", buf.getvalue())
 
-    def _export(self, model, step: int):
+    def _export(self, model, step: int, path: Path | None = None):
         exp = self.task.export(model) | {"trained_steps": step, "train_settings": asdict(self.s)}
         buf = io.BytesIO()
         torch.save(exp, buf)
-        atomic_write_bytes(self.out / "model.pt", buf.getvalue())
+        atomic_write_bytes(path or self.out / "model.pt", buf.getvalue())
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
@@ -239,7 +242,7 @@ class Trainer:
         if ck_path.is_file():
             if not resume:
                 raise FileExistsError(f"{self.out} already holds a run; pass --resume to continue it or use another --out")
-            ckpt = torch.load(ck_path, map_location="cpu", weights_only=False)
+            ckpt = load_torch_file(ck_path, what="training checkpoint")   # weights-only, never code
             if ckpt.get("config") != self.task.config():
                 raise ValueError(f"{ck_path} was trained with another configuration:\n  {ckpt.get('config')}\n"
                                  f"now:\n  {self.task.config()}")
@@ -247,7 +250,8 @@ class Trainer:
             # is the run's own and comes from its checkpoint
             self.s = TrainSettings(**(ckpt["settings"] | {k: getattr(self.s, k) for k in
                                                           ("max_steps", "epochs", "workers", "threads",
-                                                           "val_pairs", "val_every_epochs", "time_budget_s")}))
+                                                           "val_pairs", "val_every_epochs", "time_budget_s",
+                                                           "snapshot_every")}))
         torch.manual_seed(self.s.seed)
         if ckpt is not None:
             self.task_state = ckpt["state"]
@@ -342,6 +346,8 @@ class Trainer:
                 done = step + 1
                 if self.rank == 0 and (epoch_end or done % self.s.checkpoint_every == 0 or done == end):
                     self._save_checkpoint(model, opt, sched, done, log_rows)
+                if self.rank == 0 and self.s.snapshot_every and done % self.s.snapshot_every == 0:
+                    self._export(model, done, self.out / "snapshots" / f"model-step{done:06d}.pt")
                 if self.rank == 0 and epoch_end and (epoch + 1) % self.s.val_every_epochs == 0 and self.s.val_pairs:
                     self._validate(model, done, epoch)
                     t_last = time.perf_counter()

@@ -46,7 +46,7 @@ def main() -> int:
     print("device:", torch.cuda.get_device_name(0) if dev.startswith("cuda") else "cpu", "torch", torch.__version__)
     sync = torch.cuda.synchronize if dev.startswith("cuda") else (lambda: None)
     fx = Path(a.fixture)
-    sd = torch.load(fx / "state_dict.pt", map_location="cpu")
+    sd = torch.load(fx / "state_dict.pt", map_location="cpu", weights_only=True)
     sd = sd.get("model", sd)
     inp, out = np.load(fx / "input.npz"), np.load(fx / "outputs.npz")
     model = MATR(PRESETS["fixture"])
@@ -71,7 +71,7 @@ def main() -> int:
         print(f"{key} max |cuda - reference| = {err:.2e}")
         ok &= err < 1e-4
     if a.sample:
-        batch = torch.load(a.sample, weights_only=False)
+        batch = torch.load(a.sample, weights_only=True)
         torch.manual_seed(0)
         m = MATR(PRESETS["cpu"]).to(dev)
         opt = torch.optim.Adam(m.parameters(), 1e-4)

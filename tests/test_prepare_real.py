@@ -9,7 +9,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from i2pbench.io import depth_to_metres, read_depth_raw
-from i2pbench.prepare import prepare, read_pairs
+from i2pbench.manifest import read_pairs
+from i2pbench.prepare import prepare
 from i2pbench.protocol import load_protocol
 
 from conftest import REDKITCHEN, need

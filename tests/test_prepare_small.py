@@ -5,7 +5,8 @@ import pickle
 import numpy as np
 import pytest
 
-from i2pbench.prepare import PrepareError, prepare, read_pairs
+from i2pbench.manifest import read_pairs
+from i2pbench.prepare import PrepareError, prepare
 
 from conftest import card_with
 from helpers import fixture_sequence

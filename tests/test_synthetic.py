@@ -6,7 +6,7 @@ import pytest
 
 from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
 from i2pbench.io import read_depth_raw, read_pose
-from i2pbench.prepare import read_pairs
+from i2pbench.manifest import read_pairs
 
 TINY = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
 
@@ -88,3 +88,37 @@ def test_misregistration_offsets_colour(tmp_path):
     c_reg, d_reg = render_frame(TINY, 0, 1, 0, pose) if TINY.seed == cfg.seed else (None, None)
     assert np.array_equal(d_off, d_reg)  # depth unchanged
     assert np.abs(c_off.astype(int) - c_reg.astype(int)).mean() > 5  # colour moved
+
+
+def test_fine_detail_adds_high_frequency_texture_and_unseen_rooms_are_test_only(tmp_path):
+    """``detail`` (synthetic-train) changes only the colour, and adds fine structure; ``test_scenes``
+    makes the last rooms test-only."""
+    import dataclasses
+
+    import cv2
+
+    parts, room = room_parts(TINY.seed, 0)
+    pose = trajectory(TINY.seed, 0, 1, TINY.frames_per_sequence, room)[20]
+    flat, d0 = render_frame(TINY, 0, 1, 20, pose)
+    rich, d1 = render_frame(dataclasses.replace(TINY, detail=1.0), 0, 1, 20, pose)
+    assert np.array_equal(d0, d1) and not np.array_equal(flat, rich)      # geometry untouched
+    def fine(img):   # energy of the 3x3 Laplacian: high-frequency content of the gray image
+        g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        return float(np.abs(cv2.Laplacian(g, cv2.CV_32F)).mean())
+    assert fine(rich) > 1.3 * fine(flat)
+    with pytest.raises(ValueError, match="detail"):
+        SyntheticConfig(detail=2.0)
+    cfg = SyntheticConfig(scenes=2, sequences_per_scene=2, frames_per_sequence=2, seed=3, test_scenes=1)
+    render_dataset(tmp_path / "raw", cfg, workers=1)
+    assert (tmp_path / "raw/room00/TrainSplit.txt").read_text() == "sequence1\n"
+    assert (tmp_path / "raw/room01/TrainSplit.txt").read_text() == ""
+    assert (tmp_path / "raw/room01/TestSplit.txt").read_text() == "sequence1\nsequence2\n"
+
+
+def test_training_card_loads_with_its_options():
+    from i2pbench.protocol import load_protocol
+
+    card = load_protocol("synthetic-train")
+    cfg = SyntheticConfig.from_protocol(card)
+    assert cfg.detail == 1.0 and cfg.test_scenes == 2 and cfg.scenes == 16 and cfg.seed == 1
+    assert card.pairs["train_query_stride"] == 5

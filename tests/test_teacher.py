@@ -229,9 +229,12 @@ def test_time_budget_stops_cleanly_and_resume_finishes(tiny_synthetic, tmp_path)
     exported = torch.load(tmp_path / "r" / "model.pt", weights_only=False)
     assert ck["step"] == 1 and exported["trained_steps"] == 1
     assert len((tmp_path / "r" / "train_log.csv").read_text().splitlines()) == 2
-    rest = _train(data, tmp_path / "r", "--max-steps", "3", "--resume")
+    rest = _train(data, tmp_path / "r", "--max-steps", "3", "--resume", "--snapshot-every", "2")
     assert rest.returncode == 0, rest.stdout + rest.stderr
     assert torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)["step"] == 3
+    snaps = sorted(p.name for p in (tmp_path / "r" / "snapshots").iterdir())
+    assert snaps == ["model-step000002.pt"]
+    assert torch.load(tmp_path / "r" / "snapshots" / snaps[0], weights_only=False)["trained_steps"] == 2
     assert len((tmp_path / "r" / "train_log.csv").read_text().splitlines()) == 4
     bad = _train(data, tmp_path / "neg", "--max-steps", "-1")
     assert bad.returncode == 2 and "--max-steps" in bad.stdout and not (tmp_path / "neg").exists()
@@ -286,3 +289,47 @@ def test_knn_interpolate_runs_under_bf16_autocast():
         low = knn_interpolate(q, s, feats.bfloat16(), idx)
     assert low.dtype == torch.bfloat16
     assert torch.allclose(low.float(), ref, atol=2e-2)
+
+
+class _Payload:
+    """Unpickling this object would create a file: the marker that code ran."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
+    """A checkpoint whose pickle names arbitrary callables is refused by every loader, before any
+    of its code runs (eval --checkpoint, train --init, train --resume, ship)."""
+    from i2pbench.io import UntrustedFileError, load_torch_file
+    from i2pbench_matchers.matr.teacher import ship_checkpoint
+
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"model": {}, "x": _Payload(marker)}, evil)
+    with pytest.raises(ValueError, match="never unpickles"):
+        load_checkpoint(evil, "cpu")
+    with pytest.raises(UntrustedFileError):
+        load_torch_file(evil, what="training checkpoint")
+    with pytest.raises(UntrustedFileError):
+        ship_checkpoint(evil, tmp_path / "out.pt")
+    assert not marker.exists()
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.pt").write_bytes(evil.read_bytes())
+    res = subprocess.run([sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data",
+                          str(tiny_synthetic[0] / "out"), "--out", str(run), "--resume", "--workers", "0"],
+                         capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert res.returncode == 2 and "never unpickles" in res.stdout and "Traceback" not in res.stdout + res.stderr
+    assert not marker.exists()
+    truncated = tmp_path / "trunc.pt"
+    good = tmp_path / "good.pt"
+    torch.save({"model": {"w": torch.zeros(3)}}, good)
+    truncated.write_bytes(good.read_bytes()[:40])
+    with pytest.raises(ValueError, match="not a readable"):
+        load_checkpoint(truncated, "cpu")
+    with pytest.raises(ValueError, match="is a directory"):
+        load_checkpoint(tmp_path, "cpu")

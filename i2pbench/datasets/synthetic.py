@@ -7,6 +7,10 @@ texture (checker, stripes, bricks, wood rings, dots, value noise, colour blocks)
 trajectory (an arc around the room centre looking out at the walls, with smooth hand jitter) is
 ray cast with open3d's ``RaycastingScene``.
 
+``detail`` > 0 multiplies every albedo by a fine fractal grain (:func:`fine_detail`; the
+``synthetic-train`` card), ``test_scenes`` = N makes the last N rooms test-only (rooms never seen
+in training, a generalisation check).
+
 Written per frame, as 7-Scenes does: ``frame-XXXXXX.color.png`` (640x480 RGB),
 ``frame-XXXXXX.depth.png`` (uint16 mm; Kinect-like axial noise, grazing-angle and edge dropout,
 speckle and blob holes written as 65535, no return as 0), ``frame-XXXXXX.pose.txt``
@@ -42,6 +46,8 @@ class SyntheticConfig:
     frames_per_sequence: int = 100
     seed: int = 0
     misregistration: bool = False
+    detail: float = 0.0          # amplitude of the fine albedo detail on every surface (0 = none)
+    test_scenes: int = 0         # the last N rooms are test only (rooms never seen in training)
     width: int = 640
     height: int = 480
     fx: float = 585.0
@@ -60,10 +66,17 @@ class SyntheticConfig:
             frames_per_sequence=int(pick(frames, "frames_per_sequence", 100)),
             seed=int(pick(seed, "seed", 0)),
             misregistration=bool(pick(misregistration, "misregistration", False)),
+            detail=float(cfg.get("detail", 0.0)), test_scenes=int(cfg.get("test_scenes", 0)),
             width=int(intr.get("width", 640)), height=int(intr.get("height", 480)),
             fx=float(intr.get("fx", 585.0)), fy=float(intr.get("fy", 585.0)),
             cx=float(intr.get("cx", 320.0)), cy=float(intr.get("cy", 240.0)),
         )
+
+    def __post_init__(self):
+        if not (0.0 <= self.detail <= 1.0):
+            raise ValueError(f"synthetic detail must be in [0, 1], got {self.detail}")
+        if not (0 <= self.test_scenes < self.scenes or self.test_scenes == 0):
+            raise ValueError(f"synthetic test_scenes must be below scenes ({self.scenes}), got {self.test_scenes}")
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -222,11 +235,12 @@ def trajectory(seed: int, scene: int, sequence: int, frames: int, room: dict) ->
 class RoomRenderer:
     """Ray casts one room; build once per process and reuse for all its frames."""
 
-    def __init__(self, seed: int, scene: int, intrinsics: Intrinsics):
+    def __init__(self, seed: int, scene: int, intrinsics: Intrinsics, detail: float = 0.0):
         import open3d as o3d
 
         self.parts, self.room = room_parts(seed, scene)
         self.intrinsics = intrinsics
+        self.detail = detail
         self.scene = o3d.t.geometry.RaycastingScene()
         self.materials: dict[int, dict] = {}
         for part in self.parts:
@@ -275,6 +289,8 @@ class RoomRenderer:
             if int(g) in self.materials:
                 idx = order[a:b]
                 albedo[idx] = texture(pts[idx], self.materials[int(g)])
+                if self.detail > 0:
+                    albedo[idx] *= fine_detail(pts[idx], self.materials[int(g)]["seed"], self.detail)[:, None]
         albedo = albedo.reshape(h, w, 3)
         n = hit["normals"].astype(np.float32)
         dirs = hit["dirs"].astype(np.float32)
@@ -347,6 +363,25 @@ def texture(points: np.ndarray, mat: dict) -> np.ndarray:
     return a * (1 - v[:, None]) + b * v[:, None]
 
 
+def fine_detail(points: np.ndarray, seed: int, amplitude: float) -> np.ndarray:
+    """Multiplicative albedo detail, (N, 3) world points -> (N,) factors around 1.
+
+    Flat, evenly coloured surfaces give a matcher nothing to localise pixels with, which is why
+    the card used for training (``synthetic-train``) turns this on: a per-material fractal of
+    value noise at 6, 2.5 and 1 cm lattice spacing (1 cm is ~3 px at 2 m in a 640x480 frame, 1.5 px
+    at the CPU preset's 240x320) plus 4 mm speckle, so every surface carries the grain of plaster,
+    fabric or wood. Factors lie in [1 - amplitude, 1 + 0.5 amplitude]; a pure function of the 3D
+    point, so the detail is the same from every view.
+    """
+    seed = int(seed) % 100000
+    v = (0.45 * _value_noise(points / 0.06, seed + 11) + 0.35 * _value_noise(points / 0.025, seed + 12)
+         + 0.2 * _value_noise(points / 0.01, seed + 13))
+    cells = np.floor(points / 0.004).astype(np.int64)
+    speck = _hash01(cells[:, 0], cells[:, 1], cells[:, 2], seed + 14)
+    v = np.clip((v - 0.25) / 0.5, 0, 1) * 0.8 + 0.2 * speck
+    return 1.0 - amplitude + 1.5 * amplitude * v
+
+
 def kinect_depth(hit: dict, rng: np.random.Generator, max_depth_m: float = 6.0) -> np.ndarray:
     """(H, W) uint16 mm depth with Kinect-like noise and holes (65535 = hole, 0 = no return).
 
@@ -395,13 +430,13 @@ _DEPTH_FROM_COLOR = np.array([
 
 
 @lru_cache(maxsize=4)
-def _renderer(seed: int, scene: int, intr: Intrinsics) -> RoomRenderer:
-    return RoomRenderer(seed, scene, intr)
+def _renderer(seed: int, scene: int, intr: Intrinsics, detail: float = 0.0) -> RoomRenderer:
+    return RoomRenderer(seed, scene, intr, detail)
 
 
 def render_frame(cfg: SyntheticConfig, scene: int, sequence: int, index: int, world_from_cam: np.ndarray):
     """Colour (H, W, 3) uint8 RGB and depth (H, W) uint16 mm of one frame."""
-    r = _renderer(cfg.seed, scene, cfg.intrinsics)
+    r = _renderer(cfg.seed, scene, cfg.intrinsics, cfg.detail)
     rng = np.random.default_rng([cfg.seed, scene, sequence, index, 5])
     hit = r.cast(world_from_cam)
     depth = kinect_depth(hit, rng)
@@ -442,7 +477,8 @@ def render_dataset(root: str | Path, cfg: SyntheticConfig, workers: int = 2) -> 
     card = root / "synthetic.json"
     want = asdict(cfg)
     if card.is_file():
-        have = json.loads(card.read_text())
+        # fields added later (detail, test_scenes) take their defaults for folders rendered before
+        have = asdict(SyntheticConfig()) | json.loads(card.read_text())
         if have != want:
             raise ValueError(f"{root} holds a synthetic dataset rendered with {have}, not {want}; "
                              "use another --out or delete the folder")
@@ -453,6 +489,8 @@ def render_dataset(root: str | Path, cfg: SyntheticConfig, workers: int = 2) -> 
         sdir = root / scene_name(scene)
         n_seq = cfg.sequences_per_scene
         test = [n_seq] if n_seq > 1 else []
+        if scene >= cfg.scenes - cfg.test_scenes:  # an unseen room: every sequence is test
+            test = list(range(1, n_seq + 1))
         train = [q for q in range(1, n_seq + 1) if q not in test]
         atomic_write_text(sdir / "TrainSplit.txt", "".join(f"sequence{q}\n" for q in train))
         atomic_write_text(sdir / "TestSplit.txt", "".join(f"sequence{q}\n" for q in test))

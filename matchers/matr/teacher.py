@@ -9,11 +9,10 @@ configuration is the ``preset`` parameter (default ``paper``) and its neighbour 
 
 from __future__ import annotations
 
-import pickle
-
 import numpy as np
 import torch
 
+from i2pbench.io import load_torch_file
 from i2pbench.loader import random_subset
 from i2pbench.matcher import Matcher
 from i2pbench.types import Correspondences, Pair
@@ -41,12 +40,9 @@ def cast_param(default, value):
 def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tuple[MATR, dict]:
     """(model in eval mode, checkpoint dict) from an i2pbench or an official 2D3D-MATR checkpoint."""
     try:
-        try:
-            ckpt = torch.load(path, map_location=device, weights_only=True)
-        except pickle.UnpicklingError:  # a checkpoint holding other Python objects (older trainers)
-            ckpt = torch.load(path, map_location=device, weights_only=False)
-    except Exception as exc:  # truncated / not a torch file
-        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+        ckpt = load_torch_file(path, device)   # weights-only: a checkpoint never runs code
+    except (FileNotFoundError, IsADirectoryError) as exc:
+        raise ValueError(str(exc)) from None
     if isinstance(ckpt, dict) and "model" not in ckpt and ckpt and all(torch.is_tensor(v) for v in ckpt.values()):
         ckpt = {"model": ckpt}   # a bare state dict (e.g. the reference fixture's state_dict.pt)
     if not isinstance(ckpt, dict) or "model" not in ckpt:
@@ -192,7 +188,7 @@ def ship_checkpoint(src, dst, half: bool = True) -> dict:
     """Write a small copy of an inference checkpoint for shipping: float16 weights (loading casts
     them back to float32; results measured with the shipped file are those of the shipped file),
     no training settings. Returns the written dict."""
-    ckpt = torch.load(src, map_location="cpu", weights_only=False)
+    ckpt = load_torch_file(src)
     out = {k: ckpt[k] for k in ("format", "preset", "config", "neighbor_limits", "loss", "trained_with",
                                 "trained_steps") if k in ckpt}
     out["model"] = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ckpt["model"].items()}
