@@ -177,11 +177,58 @@ def _split_label(item: str) -> tuple[Path, str]:
     return Path(path), label
 
 
+SOLVERS = ("opencv", "pycolmap")
+
+
+def _fail(message: str) -> None:
+    """A user error: one red line, exit code 2, no traceback."""
+    console.print(f"[red]error:[/] {message}", soft_wrap=True)
+    raise typer.Exit(2)
+
+
+def _parse_occlusion(text: str) -> list[float]:
+    """``0.2,0.4`` -> [0.0, 0.2, 0.4] (level 0 always added); each ratio finite, 0 <= r < 1."""
+    import math
+
+    levels = {0.0}
+    for item in (x.strip() for x in text.split(",")):
+        if not item:
+            continue
+        try:
+            r = float(item)
+        except ValueError:
+            _fail(f"--occlusion: {item!r} is not a number (expected ratios like 0.2,0.4,0.6)")
+        if not math.isfinite(r) or not 0.0 <= r < 1.0:
+            _fail(f"--occlusion: {item} is outside [0, 1) (the share of points removed)")
+        levels.add(r)
+    return sorted(levels)
+
+
+def _check_run_options(solver: str, ransac_seeds: int) -> None:
+    if solver not in SOLVERS:
+        _fail(f"--solver {solver!r}: expected one of {', '.join(SOLVERS)}")
+    if ransac_seeds < 1:
+        _fail(f"--ransac-seeds must be >= 1, got {ransac_seeds}")
+
+
+def _check_device(device: str) -> None:
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        _fail(f"--device {device}: this machine has no CUDA device torch can use (torch {torch.__version__}); "
+              "use --device cpu")
+    if not (device == "cpu" or device.startswith("cuda")):
+        _fail(f"--device {device!r}: expected cpu or cuda[:N]")
+
+
 def _parse_shard(shard: Optional[str]) -> tuple[int, int]:
     import os
 
     if shard:
-        i, n = (int(x) for x in shard.split("/"))
+        try:
+            i, n = (int(x) for x in shard.split("/"))
+        except ValueError:
+            _fail(f"--shard wants i/n with integers, e.g. 0/4, got {shard!r}")
         if not 0 <= i < n:
             raise typer.BadParameter(f"--shard i/n needs 0 <= i < n, got {shard}")
         return i, n
@@ -257,25 +304,32 @@ def eval_cmd(
     fail_fast: bool = typer.Option(False, help="stop at the first matcher error instead of recording it"),
 ):
     """Predict (cached, resumable) then evaluate, for every occlusion level."""
-    from .evaluate import evaluate
     from .matcher import UnknownMatcherError
     from .predict import RunConfigMismatch, predict
 
-    levels = sorted({0.0} | {float(x) for x in occlusion.split(",") if x.strip()})
+    # every option is checked before any prediction is made
+    levels = _parse_occlusion(occlusion)
+    _check_run_options(solver, ransac_seeds)
+    _check_device(device)
     i, n = _parse_shard(shard)
+    if checkpoint is not None and not checkpoint.is_file():
+        _fail(f"--checkpoint {checkpoint}: " + ("is a directory, expected a file" if checkpoint.is_dir()
+                                                else "no such file"))
+    if out.exists() and not out.is_dir():
+        _fail(f"--out {out}: exists and is not a folder")
     for level in levels:
         run_dir = out / f"occlusion-{level:.2f}"
         try:
             predict(data, matcher, run_dir, params=_parse_params(param), split=split, occlusion=level,
                     checkpoint=str(checkpoint) if checkpoint else None, device=device, overwrite=overwrite,
                     fail_fast=fail_fast, shard=(i, n))
-        except (UnknownMatcherError, RunConfigMismatch, FileNotFoundError, ValueError) as exc:
+        except (UnknownMatcherError, RunConfigMismatch, FileNotFoundError, ValueError, PermissionError) as exc:
             console.print(f"[red]error:[/] {exc}", soft_wrap=True)
             raise typer.Exit(2) from None
         if n > 1:
             console.print(f"shard {i}/{n} of {run_dir} done; run `i2pbench merge --run {run_dir}` after all shards")
             continue
-        _print_eval(evaluate(run_dir, solver=solver, ransac_seeds=ransac_seeds))
+        _evaluate_checked(run_dir, solver, ransac_seeds)
 
 
 @app.command("merge")
@@ -285,10 +339,20 @@ def merge_cmd(
     ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders"),
 ):
     """Evaluate run folders filled by several shards (missing predictions count as failures)."""
+    _check_run_options(solver, ransac_seeds)
+    for r in run:
+        _evaluate_checked(r, solver, ransac_seeds)
+
+
+def _evaluate_checked(run: Path, solver: str, ransac_seeds: int) -> None:
     from .evaluate import evaluate
 
-    for r in run:
-        _print_eval(evaluate(r, solver=solver, ransac_seeds=ransac_seeds))
+    if not (run / "run.json").is_file():
+        _fail(f"--run {run}: not a run folder (no run.json; `i2pbench eval --out OUT` writes OUT/occlusion-*/)")
+    try:
+        _print_eval(evaluate(run, solver=solver, ransac_seeds=ransac_seeds))
+    except (FileNotFoundError, ValueError, PermissionError) as exc:
+        _fail(str(exc))
 
 
 @app.command("evaluate")
@@ -298,9 +362,8 @@ def evaluate_cmd(
     ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders"),
 ):
     """Re-evaluate cached predictions (e.g. with another solver) without running the matcher."""
-    from .evaluate import evaluate
-
-    _print_eval(evaluate(run, solver=solver, ransac_seeds=ransac_seeds))
+    _check_run_options(solver, ransac_seeds)
+    _evaluate_checked(run, solver, ransac_seeds)
 
 
 @app.command("report")

@@ -47,3 +47,30 @@ def test_eval_on_an_empty_split_is_a_clear_error(tmp_path, format_fixture):
     res = runner.invoke(app, ["eval", "--matcher", "randon", "--data", str(tmp_path / "o"), "--split", "train",
                               "--out", str(tmp_path / "e")])
     assert res.exit_code == 2 and "did you mean random" in res.output
+
+
+def test_bad_eval_options_fail_before_any_work(tmp_path):
+    """Options are checked before a single prediction is made: nothing is written."""
+    base = ["eval", "--matcher", "random", "--data", str(tmp_path / "nodata"), "--out", str(tmp_path / "e")]
+    (tmp_path / "file").write_text("x")
+    cases = [
+        (["--occlusion", "-0.1"], "outside [0, 1)"), (["--occlusion", "nan"], "outside [0, 1)"),
+        (["--occlusion", "1"], "outside [0, 1)"), (["--occlusion", "1.5"], "outside [0, 1)"),
+        (["--occlusion", "abc"], "not a number"), (["--solver", "foo"], "--solver 'foo'"),
+        (["--shard", "abc"], "--shard wants i/n"), (["--ransac-seeds", "0"], "--ransac-seeds"),
+        (["--checkpoint", str(tmp_path)], "is a directory"), (["--device", "tpu"], "--device 'tpu'"),
+    ]
+    import torch
+
+    if not torch.cuda.is_available():
+        cases.append((["--device", "cuda"], "no CUDA device"))
+    for extra, message in cases:
+        res = runner.invoke(app, base + extra)
+        assert res.exit_code == 2 and message in res.output, (extra, res.output)
+        assert res.exception is None or isinstance(res.exception, SystemExit), (extra, res.exception)
+    assert not (tmp_path / "e").exists()
+    res = runner.invoke(app, ["eval", "--matcher", "random", "--data", str(tmp_path / "nodata"),
+                              "--out", str(tmp_path / "file")])
+    assert res.exit_code == 2 and "not a folder" in res.output
+    res = runner.invoke(app, ["evaluate", "--run", str(tmp_path / "missing")])
+    assert res.exit_code == 2 and "not a run folder" in res.output
