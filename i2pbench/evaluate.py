@@ -18,7 +18,7 @@ import numpy as np
 from .io import atomic_write_json, atomic_write_text
 from .loader import PreparedPairs
 from .metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_ratio, rmse_m, rotation_error_deg,
-                      translation_error_m)
+                      rotation_error_raw_deg, translation_error_m)
 from .pose import solve
 from .predict import load_prediction
 
@@ -66,7 +66,7 @@ def evaluate_pair(corr, pair, target, s: dict, protocol=None) -> dict:
     row = {"n_corr": len(corr), "ir": ir, "fmr": float(ir >= s["fmr_threshold"])}
     if protocol is not None:
         row.update(patch_metrics(corr, pair, target, protocol))
-    registered, rre, rte, rmse, fails = [], [], [], [], []
+    registered, rre, rre_raw, rte, rmse, fails = [], [], [], [], [], []
     for seed in range(max(1, s["ransac_seeds"])):
         pose = solve(s["solver"], corr.pixels, corr.points, pair.intrinsics, seed=seed,
                      reprojection_px=s["pnp_reprojection_px"], max_iterations=s["pnp_max_iterations"],
@@ -81,11 +81,13 @@ def evaluate_pair(corr, pair, target, s: dict, protocol=None) -> dict:
         registered.append(float(ok))
         if ok:
             rre.append(rotation_error_deg(target.cam_from_cloud[:3, :3], pose.cam_from_cloud[:3, :3]))
+            rre_raw.append(rotation_error_raw_deg(target.cam_from_cloud[:3, :3], pose.cam_from_cloud[:3, :3]))
             rte.append(translation_error_m(target.cam_from_cloud[:3, 3], pose.cam_from_cloud[:3, 3]))
     row.update({
         "rr": float(np.mean(registered)), "rr_std": float(np.std(registered)),
         "rr_by_seed": " ".join(str(int(v)) for v in registered),
         "rre_deg": float(np.mean(rre)) if rre else np.nan, "rte_m": float(np.mean(rte)) if rte else np.nan,
+        "rre_raw_deg": float(np.mean(rre_raw)) if rre_raw else np.nan,   # the reference's formula
         "rmse_m": float(np.median(rmse)) if rmse else np.nan,
         "pnp_failures": len(fails), "pnp_failure": fails[0] if fails else "",
     })
@@ -109,16 +111,18 @@ def _aggregate(df) -> dict:
         per_scene[scene] = {"pairs": int(len(g)), "ir": float(g["ir"].mean()), "fmr": float(g["fmr"].mean()),
                             "rr": float(g["rr"].mean()), **_patch_means(g),
                             "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
+                            "rre_raw_deg": float(reg["rre_raw_deg"].mean()) if len(reg) else None,
                             "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
     scenes = list(per_scene.values())
     mean_scenes = {k: float(np.mean([s[k] for s in scenes])) for k in ("ir", "fmr", "rr")}
-    for k in ("rre_deg", "rte_m", "pir", "pmr"):
+    for k in ("rre_deg", "rre_raw_deg", "rte_m", "pir", "pmr"):
         vals = [s[k] for s in scenes if s[k] is not None]
         mean_scenes[k] = float(np.mean(vals)) if vals else None
     reg = df[df["rr"] > 0]
     mean_pairs = {"ir": float(df["ir"].mean()), "fmr": float(df["fmr"].mean()), "rr": float(df["rr"].mean()),
                   **_patch_means(df),
                   "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
+                  "rre_raw_deg": float(reg["rre_raw_deg"].mean()) if len(reg) else None,
                   "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
     return {"per_scene": per_scene, "mean_over_scenes": mean_scenes, "mean_over_pairs": mean_pairs}
 
@@ -159,7 +163,7 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
             else:
                 row |= {"status": status, "n_corr": 0, "ir": 0.0, "fmr": 0.0, "pir": 0.0, "pmr": 0.0, "rr": 0.0,
                         "rr_std": 0.0, "rr_by_seed": " ".join(["0"] * max(1, s["ransac_seeds"])),
-                        "rre_deg": np.nan, "rte_m": np.nan, "rmse_m": np.nan, "pnp_failures": 0,
+                        "rre_deg": np.nan, "rre_raw_deg": np.nan, "rte_m": np.nan, "rmse_m": np.nan, "pnp_failures": 0,
                         "pnp_failure": "", "matcher_time_s": np.nan, "peak_mem_mb": np.nan}
             row["harness_time_s"] = time.perf_counter() - t0
             rows.append(row)

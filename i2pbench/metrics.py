@@ -71,6 +71,14 @@ def rotation_error_deg(r_gt: np.ndarray, r_est: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def rotation_error_raw_deg(r_gt: np.ndarray, r_est: np.ndarray) -> float:
+    """The reference's RRE: the same formula on the raw matrices (no projection to SO(3)), so
+    numbers can be set beside published ones; on 7-Scenes it has a ~1.4 degree floor (see
+    :func:`rotation_error_deg`)."""
+    c = (np.trace(np.asarray(r_est, np.float64).T @ np.asarray(r_gt, np.float64)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
 def translation_error_m(t_gt: np.ndarray, t_est: np.ndarray) -> float:
     """RTE = ||t_gt - t_est|| (cloud-to-camera translations, metres)."""
     return float(np.linalg.norm(np.asarray(t_gt) - np.asarray(t_est)))
@@ -80,11 +88,14 @@ def patch_inlier_ratio(pred_pairs: np.ndarray, gt_pairs: np.ndarray) -> float:
     """PIR: precision of predicted (image patch, point patch) pairs against the ground-truth set.
 
     Args:
-        pred_pairs: (P, 2) int predicted patch index pairs.
+        pred_pairs: (P, 2) int predicted patch index pairs (duplicates count once).
         gt_pairs: (G, 2) int ground-truth pairs (overlap > 0).
     """
-    pred = np.asarray(pred_pairs, np.int64).reshape(-1, 2)
+    # as the reference: predicted pairs form a 0/1 matrix (duplicates count once) and the ratio is
+    # hits / (predicted + 1e-12), so an exact 48 / 96 lies just below 0.5 for the PMR thresholds
+    pred = np.unique(np.asarray(pred_pairs, np.int64).reshape(-1, 2), axis=0)
     if len(pred) == 0:
         return 0.0
     gt = {tuple(x) for x in np.asarray(gt_pairs, np.int64).reshape(-1, 2).tolist()}
-    return float(np.mean([tuple(x) in gt for x in pred.tolist()]))
+    hits = sum(tuple(x) in gt for x in pred.tolist())
+    return float(hits / (len(pred) + 1e-12))

@@ -79,7 +79,16 @@ def test_pose_errors_by_hand():
     moved = np.eye(4)
     moved[:3, 3] = [0, 0.1, 0]
     assert abs(rmse_m(pts, np.eye(4), moved) - 0.1) < 1e-7
-    assert patch_inlier_ratio([[0, 1], [2, 3]], [[0, 1]]) == 0.5 and patch_inlier_ratio([], [[0, 1]]) == 0.0
+    assert patch_inlier_ratio([[0, 1], [2, 3]], [[0, 1]]) == 1 / (2 + 1e-12) and patch_inlier_ratio([], [[0, 1]]) == 0.0
+
+
+def test_pir_counts_duplicate_pairs_once_with_the_reference_denominator():
+    """The reference scores a 0/1 pair matrix: hits / (predicted + 1e-12)."""
+    gt = [[0, 1], [2, 3]]
+    assert patch_inlier_ratio([[0, 1], [0, 1], [0, 1], [5, 5]], gt) == 1 / (2 + 1e-12)   # not 3/4
+    half = [[i, i] for i in range(48)] + [[100 + i, 0] for i in range(48)]
+    pir = patch_inlier_ratio(half, [[i, i] for i in range(48)])
+    assert pir < 0.5 and abs(pir - 0.5) < 1e-12          # an exact 48/96 is below PMR's 0.5 threshold
 
 
 def test_ransac_seeds_shuffle_input_order():
@@ -112,3 +121,14 @@ def test_mutual_ground_truth_equals_the_plain_definition():
     want = set(zip(prc[i][ok, 0].tolist(), prc[i][ok, 1].tolist(), a[i][ok].tolist()))
     got = set(zip(rc[:, 0].tolist(), rc[:, 1].tolist(), idx.tolist()))
     assert len(want) > 1000 and got == want
+
+
+def test_raw_rre_keeps_the_reference_floor_on_scaled_rotations():
+    """A ground-truth rotation scaled by 1 - 1e-4 (as 7-Scenes' are): the reference's raw formula
+    reports ~1.1 degrees for a perfect estimate; ours (projected to SO(3)) reports 0."""
+    from i2pbench.metrics import rotation_error_deg, rotation_error_raw_deg
+
+    r = np.eye(3) * (1 - 1e-4)
+    assert rotation_error_deg(r, np.eye(3)) < 1e-6
+    raw = rotation_error_raw_deg(r, np.eye(3))
+    assert abs(raw - np.degrees(np.arccos(1 - 1.5e-4))) < 1e-6 and raw > 0.9
