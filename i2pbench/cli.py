@@ -457,6 +457,7 @@ def plot_training_cmd(
     run: list[str] = typer.Option(..., help="training run folder, optionally DIR:LABEL; repeatable"),
     out: Path = typer.Option(..., help="PNG to write"),
     smooth: int = typer.Option(25, help="running-mean window over steps"),
+    max_step: int = typer.Option(0, help="show steps up to this one only (0 = all)"),
 ):
     """Learning curves (loss terms, fine recall, validation IR / FMR / RR / PIR) of training runs."""
     from .report_figures import learning_curves
@@ -467,7 +468,7 @@ def plot_training_cmd(
             console.print(f"[red]error:[/] {path}: no train_log.csv")
             raise typer.Exit(2)
         runs.append((path, label or path.name))
-    console.print(f"wrote {learning_curves(runs, out, smooth)}")
+    console.print(f"wrote {learning_curves(runs, out, smooth, max_step)}")
 
 
 @bench_app.command("harness")

@@ -117,14 +117,17 @@ def correspondence_view(entry, out_png: Path, max_lines: int = 300) -> Path:
     return out_png
 
 
-def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 25) -> Path:
+def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 25, max_step: int = 0) -> Path:
     """Training curves of ``i2pbench train`` runs: every loss term of train_log.csv (running mean
     over ``smooth`` steps) and the validation metrics of val.csv, one colour per run; a fourth
-    panel shows the regulariser's parts (``teach_*`` columns: TeaMatch) when a run logs them."""
+    panel shows the regulariser's parts (``teach_*`` columns: TeaMatch) when a run logs them.
+    ``max_step`` > 0 shows only steps up to it (e.g. the common first steps of two runs)."""
     import pandas as pd
 
     plt = _plt()
     logs = [pd.read_csv(Path(run) / "train_log.csv") for run, _ in runs]
+    if max_step:
+        logs = [log[log["step"] <= max_step] for log in logs]
     extra = sorted({c for log in logs for c in log.columns if c.startswith("teach_") and c != "teach_skipped"})
     fig, axes = plt.subplots(1, 4 if extra else 3, figsize=(17 if extra else 13, 3.6))
     for i, ((run, label), log) in enumerate(zip(runs, logs)):
@@ -146,6 +149,9 @@ def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 2
             for key, style in (("ir", "-o"), ("fmr", "--s"), ("rr", "-^"), ("pir", ":d")):
                 if key in v:
                     axes[2].plot(v["step"], 100 * v[key], style, color=colour, ms=4, label=f"{label} {key.upper()}")
+    if not axes[2].lines:
+        axes[2].text(0.5, 0.5, "no validation in these runs\n(--val-pairs 0)", ha="center", va="center",
+                     transform=axes[2].transAxes, color="0.4")
     axes[0].set_ylabel("loss (running mean)")
     axes[1].set_ylabel("fine recall (%)")
     axes[2].set_ylabel("validation (%)")
@@ -154,7 +160,8 @@ def learning_curves(runs: list[tuple[Path, str]], out_png: Path, smooth: int = 2
     for ax in axes:
         ax.set_xlabel("step")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
+        if ax.lines:
+            ax.legend(fontsize=6)
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png, dpi=110)

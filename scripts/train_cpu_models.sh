@@ -33,3 +33,34 @@ bash scripts/teamatch_comparison.sh
 # diagnostics quoted in reports/teacher_cpu.md
 $P -m i2pbench_matchers.matr.bench overfit --data data/synthetic --lr 1e-3 --steps 60
 $P -m i2pbench_matchers.matr.bench overfit --data data/synthetic --lr 1e-4 --steps 100
+
+# ---------------------------------------------------------------------------------------------
+# Teachers that register (issue 10): longer runs, more training queries, bf16, in chunks.
+# Two runs at a time with --threads 1 each (two 2-thread processes on 2 cores slow each other
+# ~10x; one 2-thread run alone gets ~25 % fewer steps per hour than two 1-thread runs together).
+# Every command can be rerun with --resume after a kill or a session end: it continues where the
+# last checkpoint (every 50 steps) left off, bit for bit. Snapshots feed the scaling table.
+$I prepare 7scenes --raw ../shared/data/7scenes-redkitchen --protocol 7scenes-mini-q5 --out data/7scenes-mini-q5
+
+# (a) the shipped mini teacher continued for 3,000 steps on the reference pair rule (fp32)
+$I train teacher --data data/7scenes-mini --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
+    --max-steps 3000 --threads 1 --val-pairs 0 --snapshot-every 500 --out runs/teacher-cpu-mini-long
+# (b) same start, 5x the training queries (every 5th frame of a train window), photometric
+#     jitter 0.5, bfloat16 autocast; 120-minute chunks (rerun with --resume to go on)
+$I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
+    --max-steps 20000 --threads 1 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 120 --out runs/teacher-cpu-mini-q5
+# (c) bf16 against fp32 over the same first 300 steps of (a): same start, data, seed and draws
+$I train teacher --data data/7scenes-mini --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
+    --max-steps 300 --threads 1 --val-pairs 0 --precision bf16 --out runs/teacher-cpu-mini-bf16-300
+$I plot-training --run runs/teacher-cpu-mini-long:fp32 --run runs/teacher-cpu-mini-bf16-300:bf16 --max-step 300 \
+    --out reports/figures/teacher_cpu_mini_fp32_vs_bf16.png
+
+# scaling curves: every snapshot on the test split (occlusion 0), then the tables
+for run in teacher-cpu-mini-long teacher-cpu-mini-q5; do
+    for snap in runs/$run/snapshots/model-step*.pt; do
+        step=$(basename "$snap" .pt | sed 's/model-step//')
+        $I eval --matcher teacher --checkpoint "$snap" --data data/7scenes-mini --out runs/scaling/$run/step-$step
+    done
+    $P scripts/scaling_table.py --run runs/$run --evals runs/scaling/$run --offset 654 --by-frame 400,500,600
+done
