@@ -56,12 +56,38 @@ def _check_complete(data: bytes, path: Path, reason: str) -> None:
         raise FrameError(reason, path, "not a PNG or JPEG file")
 
 
+def _imdecode_capturing_stderr(data: bytes, flags: int) -> tuple[np.ndarray | None, str]:
+    """``cv2.imdecode`` with file descriptor 2 redirected, so libjpeg's warnings can be read."""
+    import sys
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        tmp.seek(0)
+        return img, tmp.read().decode("utf-8", "replace")
+
+
 def _decode(path: str | os.PathLike, kind: str, flags: int) -> np.ndarray:
     """Read, check for truncation and decode an image file; ``kind`` is ``color`` or ``depth``."""
     path = Path(path)
     data = _read_bytes(path, f"missing_{kind}")
     _check_complete(data, path, f"unreadable_{kind}")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if data[:2] == b"\xff\xd8":
+        img, messages = _imdecode_capturing_stderr(data, flags)
+        # libjpeg decodes a damaged entropy-coded segment into garbage rows and only warns (on
+        # stderr, "Corrupt JPEG data: ..."): such a frame is refused, not half used
+        corrupt = [m for m in messages.splitlines() if "Corrupt JPEG data" in m or "Premature end" in m]
+        if corrupt:
+            raise FrameError(f"unreadable_{kind}", path, f"corrupt JPEG ({corrupt[0].strip()})")
+    else:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     if img is None:
         raise FrameError(f"unreadable_{kind}", path, "decoder failed")
     return img

@@ -57,3 +57,14 @@ def test_truncated_images_are_rejected(tmp_path, format_fixture, redkitchen):
     with pytest.raises(FrameError) as exc:  # an 8-bit colour PNG is not a depth map
         read_depth_raw(format_fixture / "redkitchen/seq-01/frame-000150.color.png")
     assert exc.value.reason == "unreadable_depth"
+
+
+def test_jpeg_with_a_corrupt_middle_is_rejected(tmp_path, redkitchen):
+    """The end marker is intact, so only libjpeg's warning tells: refused, not half-garbage."""
+    jpg = bytearray((redkitchen / "redkitchen/seq-01/frame-000000.color.jpg").read_bytes())
+    n = len(jpg)
+    jpg[n // 2: n // 2 + 2000] = b"\x55" * 2000
+    (tmp_path / "mid.jpg").write_bytes(bytes(jpg))
+    with pytest.raises(FrameError) as exc:
+        read_color(tmp_path / "mid.jpg")
+    assert exc.value.reason == "unreadable_color" and "corrupt JPEG" in exc.value.detail

@@ -62,3 +62,13 @@ def test_layout_errors_name_what_was_expected(tmp_path):
         discover(tmp_path, load_protocol("7scenes"))
     with pytest.raises(DatasetLayoutError, match="rgbd-scenes-v2-scene_XX"):
         discover(tmp_path, load_protocol("rgbdv2"))
+
+
+def test_two_folders_with_one_sequence_number_keep_the_first(tmp_path, format_fixture):
+    """seq-1 beside seq-01 is one sequence number twice: the second folder is left out and listed
+    (it used to crash with KeyError and write every pair_id several times)."""
+    fixture_sequence(format_fixture, tmp_path / "redkitchen" / "seq-01", range(2))
+    fixture_sequence(format_fixture, tmp_path / "redkitchen" / "seq-1", range(3))
+    seqs, notes = discover(tmp_path, load_protocol("7scenes"))
+    assert [(s.scene, s.sequence, len(s.frames)) for s in seqs] == [("redkitchen", "seq-01", 2)]
+    assert len(notes) == 1 and notes[0]["folder"].endswith("seq-1") and "same sequence number" in notes[0]["reason"]

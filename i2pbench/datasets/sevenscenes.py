@@ -87,9 +87,15 @@ def discover(root: Path, protocol: Protocol) -> tuple[list[SequenceRef], list[di
             test = list(split_cfg.get("test", {}).get(scene, []))
             split_source = "protocol table"
         intr = find_intrinsics([scene_dir / "camera-intrinsics.txt", root / "camera-intrinsics.txt"], protocol)
+        seen: dict[int, Path] = {}
         for seq_dir in sorted(d for d in scene_dir.iterdir() if d.is_dir() and _SEQ_DIR.match(d.name)):
             number = int(_SEQ_DIR.match(seq_dir.name).group(1))
             sequence = f"seq-{number:02d}"
+            if number in seen:  # seq-1 beside seq-01: one sequence number, two folders; keep the first
+                notes.append({"scene": scene, "sequence": sequence, "folder": str(seq_dir),
+                              "reason": f"same sequence number as {seen[number]}; left out"})
+                continue
+            seen[number] = seq_dir
             frames = list_frames(seq_dir, scene, sequence)
             if not frames:
                 notes.append({"scene": scene, "sequence": sequence, "reason": "no frame files", "folder": str(seq_dir)})
