@@ -47,6 +47,8 @@ def _print_summary(result) -> None:
     console.print(table)
     for note in s["sequences_left_out"]:
         console.print(f"[yellow]left out[/] {note['scene']}/{note['sequence']}: {note['reason']}")
+    for warning in s.get("warnings", []):
+        console.print(f"[yellow]warning:[/] {warning}", soft_wrap=True)
 
 
 def _run_prepare(raw: Path, out: Path, protocol: str, workers: int, export: bool):

@@ -87,6 +87,11 @@ class PreparedPairs:
     def __len__(self) -> int:
         return len(self.rows)
 
+    def missing_files(self) -> list[str]:
+        """Files the split's rows name that are not on disk (e.g. a deleted fragment)."""
+        names = sorted({r[k] for r in self.rows for k in ("image_file", "depth_file", "cloud_file")})
+        return [n for n in names if not (self.folder / n).is_file()]
+
     def points(self, row: dict) -> np.ndarray:
         """The cloud as matchers get it: seeded subsample to ``max_points``, then occlusion."""
         pts = np.load(self.folder / row["cloud_file"]).astype(np.float32)

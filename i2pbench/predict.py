@@ -156,6 +156,10 @@ def predict(
     pairs = PreparedPairs(data, split, occlusion, depth_to_matcher=True if m.uses_query_depth else None)
     if len(pairs) == 0:
         raise EmptySplitError(f"{data}: split {split!r} has no pairs (see its summary.json); nothing to predict")
+    missing = pairs.missing_files()
+    if missing:  # said once, before any work, rather than as a column of failed pairs
+        raise FileNotFoundError(f"{data}: {len(missing)} file(s) named by pairs.jsonl are missing, e.g. "
+                                f"{', '.join(missing[:3])}; rerun `i2pbench prepare` into this folder to restore them")
     config = run_config(Path(data), split, occlusion, m.name, params, checkpoint, pairs.protocol)
     run_json = out / "run.json"
     if run_json.is_file():

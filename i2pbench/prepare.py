@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pickle
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from multiprocessing import get_context
@@ -135,6 +137,7 @@ class Window:
     intrinsics: Intrinsics
     queries: list[int] = field(default_factory=lambda: [0])
     key: str = ""
+    content: str = ""        # sha256 of the fragment file as written (overlap caches key on it)
     n_points: int = 0
     ok: bool = False
 
@@ -260,10 +263,28 @@ def _fuse_task(args) -> dict:
         for src, dst in ((w.frames[q].color_file, w.image_file_at(q)), (w.frames[q].depth_file, w.depth_file_at(q))):
             atomic_write_bytes(out / dst, Path(src).read_bytes())
     atomic_save_npy(out / w.cloud_file, pts.astype(np.float32))
+    content = file_sha256(out / w.cloud_file)
     atomic_write_text(out / w.cloud_file.replace(".npy", ".pose.txt"), format_matrix(w.poses[0]))
     atomic_write_json(out / w.cloud_file.replace(".npy", ".json"), {"key": w.key, "n_points": int(len(pts)),
-                      "frames": [f.index for f in w.frames]})
-    return result | {"ok": True}
+                      "frames": [f.index for f in w.frames], "sha256": content})
+    return result | {"ok": True, "sha256": content}
+
+
+def file_sha256(path: Path) -> str | None:
+    """First 20 hex digits of a file's sha256 (None when it cannot be read)."""
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:20]
+    except OSError:
+        return None
+
+
+def _read_json_or_none(path: Path) -> dict | None:
+    """A cache or sidecar file, or None when it is missing or damaged (the work is then redone)."""
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return value if isinstance(value, dict) else None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -293,21 +314,94 @@ class PrepareResult:
     pairs: list[dict] = field(default_factory=list)
 
 
-def _run(pool, fn: Callable, tasks: list, progress, label: str) -> list:
+def _run(pool, fn: Callable, tasks: list, progress, label: str, on_result: Callable | None = None) -> list:
+    """Results of ``fn`` over ``tasks`` in order; ``on_result(i, result)`` runs as each arrives (so
+    finished work is saved before the stage ends, and an interrupted run keeps it)."""
     task_id = progress.add_task(label, total=len(tasks)) if progress else None
     results = []
     iterator = pool.map(fn, tasks, chunksize=max(1, len(tasks) // 64)) if pool else map(fn, tasks)
-    for r in iterator:
+    for i, r in enumerate(iterator):
         results.append(r)
+        if on_result is not None:
+            on_result(i, r)
         if progress:
             progress.advance(task_id)
     return results
 
 
-def _init_worker():
+def _init_worker(parent: int):
     import cv2
 
     cv2.setNumThreads(1)
+    _die_with_parent(parent)
+
+
+def _die_with_parent(parent: int) -> None:
+    """Worker processes end when prepare's main process (pid ``parent``) dies, even by SIGKILL (no
+    orphans holding ~200 MB each): Linux's parent-death signal, else a thread watching the pid.
+    ``parent`` comes from the main process: a worker still starting when it died sees init here."""
+    import signal
+    import threading
+
+    if os.getppid() != parent:
+        os._exit(1)
+    try:
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        if ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL) == 0:
+            if os.getppid() != parent:  # the parent died before the call
+                os._exit(1)
+            return
+    except (OSError, AttributeError):
+        pass
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+@contextmanager
+def output_lock(out: Path):
+    """Exclusive lock on a prepare output folder: a second prepare into it fails at once instead of
+    interleaving its files with the first's. Released when the holder exits or dies."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    fh = open(out / ".prepare.lock", "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise PrepareError(f"{out} is being written by another prepare ({holder}); wait for it or use "
+                           "another --out") from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"pid {os.getpid()}")
+    fh.flush()
+    try:
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
+def _check_inputs(out: Path, raw: Path, protocol: Protocol) -> dict:
+    """A folder holds one dataset: refuse to prepare into it from another raw root or card.
+    Returns what ``inputs.json`` records (written once the raw root has been read)."""
+    path = out / "inputs.json"
+    want = {"raw_root": str(raw.resolve()), "protocol": protocol.name}
+    have = _read_json_or_none(path)
+    if have is not None and have != want:
+        raise PrepareError(f"{out} was prepared from {have.get('raw_root')} with card {have.get('protocol')!r}; "
+                           f"this run uses {want['raw_root']} with {want['protocol']!r}. Use another --out "
+                           "(or delete the folder) so the two never mix.")
+    return want
 
 
 def prepare(
@@ -317,6 +411,23 @@ def prepare(
     workers: int = 2,
     export_matr_metadata: bool = False,
     show_progress: bool = True,
+) -> PrepareResult:
+    """Build fragments and pairs for every sequence of ``raw`` under ``protocol`` (see
+    :func:`_prepare`), holding the output folder's lock."""
+    raw, out = Path(raw), Path(out)
+    with output_lock(out):
+        inputs = _check_inputs(out, raw, protocol)
+        return _prepare(raw, out, protocol, workers, export_matr_metadata, show_progress, inputs)
+
+
+def _prepare(
+    raw: Path,
+    out: Path,
+    protocol: Protocol,
+    workers: int = 2,
+    export_matr_metadata: bool = False,
+    show_progress: bool = True,
+    inputs: dict | None = None,
 ) -> PrepareResult:
     """Build fragments and pairs for every sequence of ``raw`` under ``protocol``.
 
@@ -331,7 +442,8 @@ def prepare(
         the output folder, the summary dict and the pair rows.
 
     Raises:
-        DatasetLayoutError: missing root or wrong layout. PrepareError: no usable frame at all.
+        DatasetLayoutError: missing root or wrong layout. PrepareError: no usable frame at all,
+            the folder is locked by another prepare, or it was prepared from other inputs.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -341,14 +453,16 @@ def prepare(
     pairs_cfg, dataset_cfg = protocol.pairs, protocol.dataset
     scale, max_d = float(dataset_cfg.get("depth_scale", 1000.0)), float(dataset_cfg.get("max_depth_m", 6.0))
     sequences, left_out = discover(raw, protocol)
+    if inputs is not None and not (out / "inputs.json").is_file():
+        atomic_write_json(out / "inputs.json", inputs)   # the raw root is readable: this folder is its
     out.mkdir(parents=True, exist_ok=True)
     (out / "cache").mkdir(exist_ok=True)
 
     # spawn, not fork: a forked child inherits OpenCV's / OpenBLAS' thread pools mid-state and can
     # hang (seen under pytest); scripts that call prepare(workers > 1) need the usual
     # `if __name__ == "__main__":` guard
-    pool = (ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker)
-            if workers > 1 else None)
+    pool = (ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker,
+                                initargs=(os.getpid(),)) if workers > 1 else None)
     progress = Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), disable=not show_progress, transient=False)
     try:
@@ -363,7 +477,7 @@ def prepare(
                      [f.pose.tolist() if f.pose is not None else f.pose_error for f in seq.frames]]
                 ).encode()).hexdigest()[:20]
                 cache_file = out / "cache" / f"frames__{seq.scene}__{seq.sequence}.json"
-                cached = json.loads(cache_file.read_text()) if cache_file.is_file() else None
+                cached = _read_json_or_none(cache_file)
                 if cached and cached.get("signature") == sig:
                     checks[(seq.scene, seq.sequence)] = {int(k): v for k, v in cached["frames"].items()}
                 else:
@@ -403,15 +517,17 @@ def prepare(
             for w in windows:
                 w.key = _window_key(w, pairs_cfg, dataset_cfg)
                 side = out / w.cloud_file.replace(".npy", ".json")
-                done = json.loads(side.read_text()) if side.is_file() else None
-                if done and done.get("key") == w.key and (out / w.cloud_file).is_file():
-                    w.ok, w.n_points = True, int(done["n_points"])
+                done = _read_json_or_none(side)
+                # reused only when its inputs (key) and its bytes (content hash) are what was written
+                if done and done.get("key") == w.key and done.get("sha256") and \
+                        file_sha256(out / w.cloud_file) == done["sha256"]:
+                    w.ok, w.n_points, w.content = True, int(done["n_points"]), done["sha256"]
                 else:
                     fuse_todo.append(w)
             fused = _run(pool, _fuse_task, [(w, str(out), pairs_cfg, dataset_cfg) for w in fuse_todo],
                          progress, "fusing fragments")
             for w, r in zip(fuse_todo, fused):
-                w.ok, w.n_points = r["ok"], r["n_points"]
+                w.ok, w.n_points, w.content = r["ok"], r["n_points"], r.get("sha256", "")
             timings["fuse_s"] = time.perf_counter() - t0
             empty = [{"scene": w.scene, "sequence": w.sequence, "first_frame": w.first,
                       "frames": [f.index for f in w.frames]} for w in windows if not w.ok]
@@ -441,12 +557,14 @@ def prepare(
                     cands = [c for c in ws if own or c is not img]
                     for q in img.queries:
                         frame = img.frames[q].index
+                        # keyed by content: the fragments' bytes and the query depth's, not their names
                         key = hashlib.sha256(json.dumps(
-                            [ov_params, img.key, [c.key for c in cands]] + ([q] if q else []),
+                            [ov_params, img.key, [c.key for c in cands], [c.content for c in cands],
+                             file_sha256(out / img.depth_file_at(q))] + ([q] if q else []),
                             sort_keys=True).encode()).hexdigest()[:20]
                         cache_file = out / "cache" / "overlaps" / f"{img.scene}__{img.sequence}__{frame:06d}.json"
                         candidates_of.append((img, q, cands, cache_file, key))
-                        cached = json.loads(cache_file.read_text()) if cache_file.is_file() else None
+                        cached = _read_json_or_none(cache_file)
                         if cached and cached.get("key") == key:
                             ov_results[len(candidates_of) - 1] = cached["overlaps"]
                             continue
@@ -454,11 +572,13 @@ def prepare(
                         cand_args = [(str(out / c.cloud_file), (inv_img @ c.poses[0]).tolist()) for c in cands]
                         ov_todo.append((len(candidates_of) - 1, (str(out / img.depth_file_at(q)), img.intrinsics,
                                                                  scale, max_d, stride, radius, threshold, cand_args)))
-            computed = _run(pool, _overlap_task, [t for _, t in ov_todo], progress, "measuring overlaps")
-            for (i, _), res in zip(ov_todo, computed):
+            def keep_overlaps(j: int, res: list) -> None:   # cached as each image finishes
+                i = ov_todo[j][0]
                 ov_results[i] = res
                 cache_file, key = candidates_of[i][3:]
                 atomic_write_json(cache_file, {"key": key, "overlaps": res})
+
+            _run(pool, _overlap_task, [t for _, t in ov_todo], progress, "measuring overlaps", keep_overlaps)
             timings["overlap_s"] = time.perf_counter() - t0
     finally:
         if pool:
@@ -508,6 +628,7 @@ def prepare(
         "sequences": [{"scene": s.scene, "sequence": s.sequence, "frames": len(s.frames),
                        "splits": sorted({v for v in s.split_of_frame.values() if v})} for s in sequences],
         "sequences_left_out": left_out,
+        "warnings": _warnings(rows, good, dropped_frames, int(pairs_cfg.get("fragment_frames", 25))),
         "fragments": {"written": len(good), "empty_not_written": empty,
                       "points_min": min(npts) if npts else 0, "points_median": float(np.median(npts)) if npts else 0,
                       "points_max": max(npts) if npts else 0},
@@ -527,6 +648,20 @@ def prepare(
     atomic_write_json(out / "timings.json", timings)
     summary["timings"] = timings
     return PrepareResult(out, summary, rows)
+
+
+def _warnings(rows: list[dict], good: list[Window], dropped_frames: int, window: int) -> list[str]:
+    """What a user should hear about even though prepare succeeded (summary.json and the console)."""
+    out = []
+    if not good:
+        out.append(f"no fragment was written: a window needs {window} consecutive valid frames of one split "
+                   f"segment ({dropped_frames} valid frames were in shorter, dropped runs)")
+    elif not rows:
+        out.append("no image-fragment pair reached the overlap threshold: the benchmark is empty")
+    for split in SPLITS:
+        if good and any(w.split == split for w in good) and not any(r["split"] == split for r in rows):
+            out.append(f"split {split!r} has fragments but no pairs")
+    return out
 
 
 def export_reference_metadata(out: Path, rows: list[dict]) -> list[Path]:

@@ -75,11 +75,29 @@ def find_entries(path: Path, label: str | None = None) -> list[Entry]:
     return out
 
 
+def _run_data(e: Entry) -> str | None:
+    """The prepared folder an entry's predictions were made on (its run.json)."""
+    try:
+        return json.loads((e.eval_dir.parent / "run.json").read_text())["config"]["data"]
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def check_protocols(entries: list[Entry]) -> dict:
+    """Rows may stand side by side only when they measured the same thing: one protocol and
+    version, one card content (input hash), one split and one prepared folder."""
     protos = {(e.summary["protocol"]["name"], e.summary["protocol"]["version"]) for e in entries}
     if len(protos) > 1:
         raise ReportError("refusing to put rows from different protocols side by side: "
                           + ", ".join(f"{n} v{v}" for n, v in sorted(protos)))
+    for what, value in (("card contents (input hash)", lambda e: e.summary["protocol"].get("input_hash")),
+                        ("splits", lambda e: e.summary.get("split")), ("data folders", _run_data)):
+        seen: dict = {}
+        for e in entries:
+            seen.setdefault(value(e), []).append(e)
+        if len(seen) > 1:
+            listed = "; ".join(f"{k}: {', '.join(str(x.eval_dir) for x in v[:2])}" for k, v in seen.items())
+            raise ReportError(f"refusing to put rows with different {what} side by side ({listed})")
     return entries[0].summary["protocol"]
 
 

@@ -173,3 +173,93 @@ def test_train_query_stride_adds_training_queries_only(tmp_path, format_fixture)
     with pytest.raises(ValueError, match="image_frame"):
         prepare(tmp_path / "raw", tmp_path / "bad2", card_with("7scenes", fragment_frames=4, image_frame="middle"),
                 workers=1, show_progress=False)
+
+
+def test_output_folder_is_locked_and_keeps_one_dataset(tmp_path, format_fixture):
+    """A second prepare into a folder being written fails at once; a folder prepared from one raw
+    root refuses another; a fragment edited on disk is re-fused (content hash), not reused."""
+    from i2pbench.prepare import output_lock
+
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(8))
+    fixture_sequence(format_fixture, tmp_path / "raw2" / "redkitchen" / "seq-01", range(8))
+    card = card_with("7scenes", fragment_frames=2)
+    with output_lock(tmp_path / "out"):
+        with pytest.raises(PrepareError, match="being written by another prepare"):
+            prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
+    first = prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
+    before = (tmp_path / "out" / "pairs.jsonl").read_bytes()
+    with pytest.raises(PrepareError, match="was prepared from"):
+        prepare(tmp_path / "raw2", tmp_path / "out", card, workers=1, show_progress=False)
+    assert (tmp_path / "out" / "pairs.jsonl").read_bytes() == before          # nothing changed
+    frag = tmp_path / "out" / first.pairs[0]["cloud_file"]
+    good = frag.read_bytes()
+    np.save(frag, np.zeros((10, 3), np.float32))                              # poisoned in place
+    again = prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
+    assert frag.read_bytes() == good and (tmp_path / "out" / "pairs.jsonl").read_bytes() == before
+    assert again.summary["pairs"] == first.summary["pairs"]
+
+
+def test_too_few_frames_warn_and_missing_fragments_are_named(tmp_path, format_fixture):
+    from i2pbench.predict import predict
+
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(12))
+    short = prepare(tmp_path / "raw", tmp_path / "short", card_with("7scenes"), workers=1, show_progress=False)
+    assert short.pairs == [] and "needs 25 consecutive valid frames" in short.summary["warnings"][0]
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-03", range(8))
+    res = prepare(tmp_path / "raw", tmp_path / "ok", card_with("7scenes", fragment_frames=2), workers=1,
+                  show_progress=False)
+    test_pairs = [r for r in res.pairs if r["split"] == "test"]
+    (tmp_path / "ok" / test_pairs[0]["cloud_file"]).unlink()
+    with pytest.raises(FileNotFoundError, match="missing, e.g. " + test_pairs[0]["cloud_file"]):
+        predict(tmp_path / "ok", "random", tmp_path / "run", show_progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_killing_prepare_leaves_no_worker_processes(tmp_path, format_fixture):
+    """SIGKILL on prepare's main process takes its spawned workers with it (parent-death signal)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(100))
+    code = ("from i2pbench.prepare import prepare\nfrom i2pbench.protocol import load_protocol\n"
+            "if __name__ == '__main__':\n"
+            f"    prepare({str(tmp_path / 'raw')!r}, {str(tmp_path / 'out')!r}, load_protocol('7scenes'), "
+            "workers=2, show_progress=False)\n")
+    script = tmp_path / "run_prepare.py"
+    script.write_text(code)
+    proc = subprocess.Popen([sys.executable, str(script)])
+
+    def children(pid):
+        out = []
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit():
+                try:
+                    if int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d.name))
+                except (OSError, IndexError, ValueError):
+                    pass
+        return out
+
+    kids = []
+    for _ in range(300):   # wait until the pool's workers exist
+        kids = [k for k in children(proc.pid)]
+        if len(kids) >= 2 or proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    assert proc.poll() is None and kids, "prepare finished before its workers could be seen"
+    time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    for _ in range(300):
+        alive = [k for k in kids if Path(f"/proc/{k}").exists() and "Z" not in (Path(f"/proc/{k}/stat").read_text()
+                                                                                .rsplit(")", 1)[1].split()[:1])]
+        if not alive:
+            break
+        time.sleep(0.1)
+    info = {k: Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ")[:120] for k in alive
+            if Path(f"/proc/{k}").exists()}
+    assert not alive, f"worker processes outlived prepare: {info}"

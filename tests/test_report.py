@@ -85,3 +85,30 @@ def test_learning_curves_add_a_panel_for_regulariser_terms(tmp_path):
     both = learning_curves(runs, tmp_path / "both.png", smooth=5)
     # 3 panels (13 in) without teach_* columns, 4 (17 in) with them, at 110 dpi
     assert mpimg.imread(plain).shape[1] == 13 * 110 and mpimg.imread(both).shape[1] == 17 * 110
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["protocol"].update(input_hash="0" * 16), "card contents"),
+    (lambda d: d.update(split="val"), "splits"),
+])
+def test_rows_from_other_cards_splits_or_folders_are_refused(two_runs, tmp_path, edit, message):
+    other = tmp_path / "other"
+    shutil.copytree(two_runs / "exact", other)
+    for s in other.rglob("summary.json"):
+        d = json.loads(s.read_text())
+        if "protocol" in d and "settings" in d:
+            edit(d)
+            s.write_text(json.dumps(d))
+    with pytest.raises(ReportError, match=message):
+        write_report([(two_runs / "exact", None), (other, "other")], tmp_path / "out", figures=False)
+
+
+def test_rows_from_another_prepared_folder_are_refused(two_runs, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(two_runs / "exact", other)
+    for r in other.rglob("run.json"):
+        d = json.loads(r.read_text())
+        d["config"]["data"] = "/somewhere/else"
+        r.write_text(json.dumps(d))
+    with pytest.raises(ReportError, match="data folders"):
+        write_report([(two_runs / "exact", None), (other, "other")], tmp_path / "out", figures=False)
