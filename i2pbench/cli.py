@@ -59,7 +59,7 @@ def _run_prepare(raw: Path, out: Path, protocol: str, workers: int, export: bool
     try:
         card = load_protocol(protocol)
         result = prepare(raw, out, card, workers=workers, export_matr_metadata=export)
-    except (DatasetLayoutError, PrepareError, FileNotFoundError, ValueError) as exc:
+    except (DatasetLayoutError, PrepareError, OSError, ValueError) as exc:  # OSError: unwritable --out, ...
         console.print(f"[red]error:[/] {exc}", soft_wrap=True)
         raise typer.Exit(2) from None
     _print_summary(result)
@@ -325,7 +325,7 @@ def eval_cmd(
             predict(data, matcher, run_dir, params=_parse_params(param), split=split, occlusion=level,
                     checkpoint=str(checkpoint) if checkpoint else None, device=device, overwrite=overwrite,
                     fail_fast=fail_fast, shard=(i, n))
-        except (UnknownMatcherError, RunConfigMismatch, FileNotFoundError, ValueError, PermissionError) as exc:
+        except (UnknownMatcherError, RunConfigMismatch, OSError, ValueError) as exc:
             console.print(f"[red]error:[/] {exc}", soft_wrap=True)
             raise typer.Exit(2) from None
         if n > 1:
@@ -353,7 +353,7 @@ def _evaluate_checked(run: Path, solver: str, ransac_seeds: int) -> None:
         _fail(f"--run {run}: not a run folder (no run.json; `i2pbench eval --out OUT` writes OUT/occlusion-*/)")
     try:
         _print_eval(evaluate(run, solver=solver, ransac_seeds=ransac_seeds))
-    except (FileNotFoundError, ValueError, PermissionError) as exc:
+    except (OSError, ValueError) as exc:
         _fail(str(exc))
 
 
@@ -447,7 +447,7 @@ def train_cmd(
           "snapshot_every": snapshot_every}
     try:
         summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
-    except (FileExistsError, ValueError) as exc:
+    except (OSError, ValueError) as exc:  # FileExistsError: a run without --resume
         console.print(f"[red]error:[/] {exc}", soft_wrap=True)
         raise typer.Exit(2) from None
     if int(__import__("os").environ.get("RANK", "0")) == 0:

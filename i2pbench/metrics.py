@@ -18,7 +18,8 @@ def correspondence_residuals_m(
     """3D distance between each ground-truth-moved point and its pixel back-projected with the query depth.
 
     Pixels are rounded to the nearest pixel centre to read the depth (the reference's pixels are
-    integers already); pixels outside the image or without depth get ``inf`` (counted as outliers).
+    integers already), half to even as ``numpy.round`` does (x = 10.5 reads column 10, 11.5 column
+    12); pixels outside the image or without depth get ``inf`` (counted as outliers).
 
     Returns:
         (M,) float64 distances in metres.

@@ -63,6 +63,12 @@ def git_revision() -> str:
 
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
+    try:  # the OpenCV library that runs PnP (wheels differ in name; P3P differs between 4.x and 5.x)
+        import cv2
+
+        out["cv2"] = cv2.__version__
+    except ImportError:
+        pass
     for name in ("i2pbench", "numpy", "scipy", "opencv-python-headless", "pycolmap", "open3d", "torch"):
         try:
             out[name] = metadata.version(name)

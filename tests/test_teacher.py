@@ -324,7 +324,19 @@ def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
                           str(tiny_synthetic[0] / "out"), "--out", str(run), "--resume", "--workers", "0"],
                          capture_output=True, text=True, cwd=REPO, timeout=300)
     assert res.returncode == 2 and "never unpickles" in res.stdout and "Traceback" not in res.stdout + res.stderr
+    data = str(tiny_synthetic[0] / "out")
+    for cmd in (["eval", "--matcher", "teacher", "--checkpoint", str(evil), "--data", data, "--out", str(tmp_path / "ev")],
+                ["train", "teacher", "--data", data, "--out", str(tmp_path / "init"), "--init", str(evil),
+                 "--workers", "0", "--max-steps", "1"]):
+        res = subprocess.run([sys.executable, "-m", "i2pbench.cli", *cmd], capture_output=True, text=True, cwd=REPO,
+                             timeout=300)
+        assert res.returncode == 2 and "never unpickles" in res.stdout, (cmd[0], res.stdout + res.stderr)
+        assert "Traceback" not in res.stdout + res.stderr
     assert not marker.exists()
+    # the shipped checkpoints load with the weights-only loader as they are
+    for shipped in sorted((REPO / "checkpoints").glob("*.pt")):
+        model, ck = load_checkpoint(shipped, "cpu")
+        assert ck["format"] and sum(p.numel() for p in model.parameters()) > 1e6
     truncated = tmp_path / "trunc.pt"
     good = tmp_path / "good.pt"
     torch.save({"model": {"w": torch.zeros(3)}}, good)
