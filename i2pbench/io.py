@@ -214,6 +214,17 @@ def format_matrix(m: np.ndarray) -> str:
     return "\n".join(" ".join(repr(float(v)) for v in row) for row in np.asarray(m)) + "\n"
 
 
+def file_sha256(path: str | Path, length: int = 64) -> str:
+    """sha256 of a file's bytes (hex, first ``length`` digits); raises OSError when unreadable."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:length]
+
+
 class UntrustedFileError(ValueError):
     """A torch file that would need arbitrary unpickling to load (refused)."""
 

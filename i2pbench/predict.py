@@ -15,7 +15,6 @@ or unreadable ones). A folder made with another configuration is refused unless 
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import platform
@@ -28,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_bytes, atomic_write_json
+from .io import atomic_write_bytes, atomic_write_json, file_sha256
 from .loader import PreparedPairs
 from .matcher import create_matcher
 from .types import Correspondences
@@ -42,14 +41,6 @@ class RunConfigMismatch(Exception):
 
 class EmptySplitError(ValueError):
     """The requested split of the prepared folder has no pairs."""
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def git_revision() -> str:

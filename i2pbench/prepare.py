@@ -41,7 +41,7 @@ from .datasets import discover
 from .geometry import backproject_depth, invert_rigid
 from .io import (
     FrameError, atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text,
-    depth_to_metres, format_matrix, read_color, read_depth_raw, read_pose,
+    depth_to_metres, file_sha256, format_matrix, read_color, read_depth_raw, read_pose,
 )
 
 from .overlap import FragmentIndex
@@ -263,17 +263,17 @@ def _fuse_task(args) -> dict:
         for src, dst in ((w.frames[q].color_file, w.image_file_at(q)), (w.frames[q].depth_file, w.depth_file_at(q))):
             atomic_write_bytes(out / dst, Path(src).read_bytes())
     atomic_save_npy(out / w.cloud_file, pts.astype(np.float32))
-    content = file_sha256(out / w.cloud_file)
+    content = _content_hash(out / w.cloud_file)
     atomic_write_text(out / w.cloud_file.replace(".npy", ".pose.txt"), format_matrix(w.poses[0]))
     atomic_write_json(out / w.cloud_file.replace(".npy", ".json"), {"key": w.key, "n_points": int(len(pts)),
                       "frames": [f.index for f in w.frames], "sha256": content})
     return result | {"ok": True, "sha256": content}
 
 
-def file_sha256(path: Path) -> str | None:
+def _content_hash(path: Path) -> str | None:
     """First 20 hex digits of a file's sha256 (None when it cannot be read)."""
     try:
-        return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:20]
+        return file_sha256(path, 20)
     except OSError:
         return None
 
@@ -520,7 +520,7 @@ def _prepare(
                 done = _read_json_or_none(side)
                 # reused only when its inputs (key) and its bytes (content hash) are what was written
                 if done and done.get("key") == w.key and done.get("sha256") and \
-                        file_sha256(out / w.cloud_file) == done["sha256"]:
+                        _content_hash(out / w.cloud_file) == done["sha256"]:
                     w.ok, w.n_points, w.content = True, int(done["n_points"]), done["sha256"]
                 else:
                     fuse_todo.append(w)
@@ -560,7 +560,7 @@ def _prepare(
                         # keyed by content: the fragments' bytes and the query depth's, not their names
                         key = hashlib.sha256(json.dumps(
                             [ov_params, img.key, [c.key for c in cands], [c.content for c in cands],
-                             file_sha256(out / img.depth_file_at(q))] + ([q] if q else []),
+                             _content_hash(out / img.depth_file_at(q))] + ([q] if q else []),
                             sort_keys=True).encode()).hexdigest()[:20]
                         cache_file = out / "cache" / "overlaps" / f"{img.scene}__{img.sequence}__{frame:06d}.json"
                         candidates_of.append((img, q, cands, cache_file, key))
