@@ -90,6 +90,18 @@ def prepare_rgbdv2(
     _run_prepare(raw, out or Path("data") / Path(protocol).stem, protocol, workers, export_matr_metadata)
 
 
+@prepare_app.command("rgbd")
+def prepare_rgbd(
+    raw: Path = typer.Option(..., help="root holding <scene>/<sequence>/frame-XXXXXX.{color.png|color.jpg,depth.png,pose.txt}"),
+    protocol: str = typer.Option("rgbd", help="card (copy protocols/rgbd.toml, edit its [split] and depth lines)"),
+    out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>)"),
+    workers: int = typer.Option(2, help="worker processes"),
+    export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
+):
+    """Prepare your own RGB-D sequences (any scene / sequence names) with the 7-Scenes pair rule."""
+    _run_prepare(raw, out or Path("data") / Path(protocol).stem, protocol, workers, export_matr_metadata)
+
+
 @prepare_app.command("synthetic")
 def prepare_synthetic(
     out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>); raw renders go to OUT/raw"),
@@ -332,6 +344,45 @@ def eval_cmd(
             console.print(f"shard {i}/{n} of {run_dir} done; run `i2pbench merge --run {run_dir}` after all shards")
             continue
         _evaluate_checked(run_dir, solver, ransac_seeds)
+
+
+@app.command("register")
+def register_cmd(
+    image: Path = typer.Option(..., help="query image (PNG / JPEG)"),
+    cloud: Path = typer.Option(..., help="point cloud (PLY / PCD / XYZ / PTS through open3d, or an (N, 3) .npy), metres"),
+    intrinsics: str = typer.Option(..., help="3x3 text file, or fx,fy,cx,cy (pixels of this image)"),
+    matcher: str = typer.Option(..., help="registered matcher name (see `i2pbench matchers`)"),
+    out: Path = typer.Option(..., help="folder for pose.json, correspondences.png, projection.png"),
+    checkpoint: Optional[Path] = typer.Option(None, help="weights for the matcher"),
+    param: list[str] = typer.Option([], "--param", help="matcher parameter key=value (repeatable)"),
+    depth: Optional[Path] = typer.Option(None, help="16-bit depth PNG of the image (matchers that read depth)"),
+    depth_scale: float = typer.Option(1000.0, help="raw depth units per metre (1000 = millimetres)"),
+    cloud_scale: float = typer.Option(1.0, help="multiply the cloud by this (0.001 for a cloud in millimetres)"),
+    gt_pose: Optional[Path] = typer.Option(None, help="4x4 cam_from_cloud text file: errors and a second picture"),
+    solver: str = typer.Option("opencv", help="opencv (P3P RANSAC, the reference) or pycolmap"),
+    device: str = typer.Option("cpu", help="cpu or cuda"),
+):
+    """Register one image to one point cloud with any matcher; write the pose and two pictures."""
+    from .register import RegisterError, RegisterSettings, register
+
+    _check_run_options(solver, 1)
+    _check_device(device)
+    if not (depth_scale > 0 and cloud_scale > 0):
+        _fail("--depth-scale and --cloud-scale must be positive")
+    try:
+        res = register(image, cloud, intrinsics, matcher, out, params=_parse_params(param), checkpoint=checkpoint,
+                       depth_path=depth, gt_pose_path=gt_pose, device=device,
+                       settings=RegisterSettings(solver=solver, depth_scale=depth_scale, cloud_scale=cloud_scale))
+    except (RegisterError, OSError, ValueError, LookupError) as exc:
+        _fail(str(exc))
+    if res["found"]:
+        console.print(f"pose found: {res['num_inliers']} inliers of {res['num_correspondences']} correspondences")
+    else:
+        console.print(f"[yellow]no pose:[/] {res['reason']} ({res['num_correspondences']} correspondences)")
+    vs = res.get("against_ground_truth", {})
+    if "rre_deg" in vs:
+        console.print(f"against the ground truth: RRE {vs['rre_deg']:.2f} deg, RTE {100 * vs['rte_m']:.1f} cm")
+    console.print(f"wrote {out / 'pose.json'}, {', '.join(Path(p).name for p in res['pictures'])}")
 
 
 @app.command("merge")

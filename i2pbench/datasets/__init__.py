@@ -27,10 +27,11 @@ def discover(raw_root: str | Path, protocol: Protocol) -> tuple[list[SequenceRef
     """
     fmt = protocol.dataset.get("format")
     adapters: dict[str, Callable] = {}
-    from . import rgbdv2, sevenscenes
+    from . import rgbd, rgbdv2, sevenscenes
 
     adapters["7scenes"] = sevenscenes.discover
     adapters["rgbdv2"] = rgbdv2.discover
+    adapters["rgbd"] = rgbd.discover   # generic sequences, splits from the card
     if fmt not in adapters:
         raise ValueError(f"protocol {protocol.name}: unknown dataset format {fmt!r} (known: {sorted(adapters)})")
     root = Path(raw_root)
