@@ -31,11 +31,16 @@ def _pair_for(cls, pair, target):
 @pytest.mark.parametrize("name", NAMES)
 def test_conformance(name, tmp_path):
     cls = matcher_class(name)
-    assert cls.name == name and cls.description
+    assert cls.name == name
+    check_matcher(cls, cls.example_params(tmp_path), tmp_path)
+
+
+def check_matcher(cls, params: dict, tmp_path) -> None:
+    """The contract every matcher keeps (also run on the README's example matcher)."""
+    assert cls.name and cls.description
     pair, target, _ = box_scene(known_transform())
     pair = _pair_for(cls, pair, target)
-    params = cls.example_params(tmp_path)
-    m = create_matcher(name, **params).setup("cpu")
+    m = cls(**params).setup("cpu")
     c = run(m, pair, target).check()
     assert isinstance(c, Correspondences) and len(c) > 0
     assert c.pixels.dtype == np.float32 and c.pixels.shape[1] == 2
@@ -47,7 +52,7 @@ def test_conformance(name, tmp_path):
     cloud = {tuple(p) for p in pair.points.tolist()}
     assert all(tuple(p) in cloud for p in c.points[:200].tolist())
     # deterministic under a seed
-    c2 = run(create_matcher(name, **params).setup("cpu"), pair, target)
+    c2 = run(cls(**params).setup("cpu"), pair, target)
     assert np.array_equal(c.pixels, c2.pixels) and np.array_equal(c.points, c2.points)
     # an empty cloud gives an empty result, not a crash
     empty = Pair(pair.pair_id, pair.scene, pair.image, pair.intrinsics, np.zeros((0, 3), np.float32), pair.depth,
