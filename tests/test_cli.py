@@ -74,3 +74,14 @@ def test_bad_eval_options_fail_before_any_work(tmp_path):
     assert res.exit_code == 2 and "not a folder" in res.output
     res = runner.invoke(app, ["evaluate", "--run", str(tmp_path / "missing")])
     assert res.exit_code == 2 and "not a run folder" in res.output
+
+
+def test_outputs_that_cannot_be_written_are_clear_errors(tmp_path, format_fixture):
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(4))
+    (tmp_path / "afile").write_text("x")
+    res = runner.invoke(app, ["prepare", "7scenes", "--raw", str(tmp_path / "raw"), "--out",
+                              str(tmp_path / "afile" / "sub"), "--workers", "1"])
+    assert res.exit_code == 2 and "afile" in res.output, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    res = runner.invoke(app, ["train", "teacher", "--data", str(tmp_path / "nodata"), "--out", str(tmp_path / "afile")])
+    assert res.exit_code == 2 and isinstance(res.exception, SystemExit)

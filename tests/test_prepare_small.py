@@ -263,3 +263,28 @@ def test_killing_prepare_leaves_no_worker_processes(tmp_path, format_fixture):
     info = {k: Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ")[:120] for k in alive
             if Path(f"/proc/{k}").exists()}
     assert not alive, f"worker processes outlived prepare: {info}"
+
+
+def test_overlaps_are_kept_as_they_finish(tmp_path, format_fixture, monkeypatch):
+    """A run that dies in the overlap stage keeps the overlaps it had measured (cached one image
+    at a time), and the rerun measures only the rest."""
+    import i2pbench.prepare as prep
+
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(10))
+    card = card_with("7scenes", fragment_frames=2)
+    real, calls = prep._overlap_task, []
+
+    def dies_on_the_third(args):
+        calls.append(args[0])
+        if len(calls) == 3:
+            raise KeyboardInterrupt("killed")
+        return real(args)
+
+    monkeypatch.setattr(prep, "_overlap_task", dies_on_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
+    assert len(list((tmp_path / "out" / "cache" / "overlaps").iterdir())) == 2
+    calls.clear()
+    monkeypatch.setattr(prep, "_overlap_task", lambda args: calls.append(args[0]) or real(args))
+    res = prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
+    assert len(calls) == 5 - 2 and res.pairs
