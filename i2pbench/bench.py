@@ -37,11 +37,14 @@ def bench_prepare(raw: Path, protocol: str, repeats: int, workers: int, fusion: 
     return med
 
 
-def bench_synthetic(frames: int, repeats: int, workers: int, console) -> dict:
-    """Render ``frames`` synthetic frames (one sequence) into fresh folders; frames/s median."""
+def bench_synthetic(frames: int, repeats: int, workers: int, console, protocol: str = "synthetic") -> dict:
+    """Render ``frames`` synthetic frames (one sequence of the card's look: ``synthetic-train``
+    adds the fine surface detail) into fresh folders; frames/s median."""
     from .datasets.synthetic import SyntheticConfig, render_dataset
+    from .protocol import load_protocol
 
-    cfg = SyntheticConfig(scenes=1, sequences_per_scene=1, frames_per_sequence=frames)
+    cfg = dataclasses.replace(SyntheticConfig.from_protocol(load_protocol(protocol)), scenes=1,
+                              sequences_per_scene=1, frames_per_sequence=frames, test_scenes=0)
     rates = []
     for i in range(repeats):
         with tempfile.TemporaryDirectory() as tmp:
@@ -51,7 +54,7 @@ def bench_synthetic(frames: int, repeats: int, workers: int, console) -> dict:
         rates.append(frames / wall)
         console.print(f"run {i + 1}: {frames} frames in {wall:.2f} s = {frames / wall:.1f} frames/s")
     med = statistics.median(rates)
-    console.print(f"[bold]synthetic rendering, 640x480, {workers} workers: median {med:.1f} frames/s[/]")
+    console.print(f"[bold]synthetic rendering ({protocol}), 640x480, {workers} workers: median {med:.1f} frames/s[/]")
     return {"frames_per_s": med}
 
 

@@ -556,11 +556,12 @@ def bench_synthetic(
     frames: int = typer.Option(50, help="frames to render"),
     repeats: int = typer.Option(3, help="runs; the median is reported"),
     workers: int = typer.Option(2, help="worker processes"),
+    protocol: str = typer.Option("synthetic", help="card whose [synthetic] look to render (synthetic-train: fine detail)"),
 ):
     """Synthetic rendering speed (frames/s, median of repeats)."""
     from .bench import bench_synthetic as run
 
-    run(frames, repeats, workers, console)
+    run(frames, repeats, workers, console, protocol)
 
 
 def main():  # console-script entry point
