@@ -64,16 +64,15 @@ def bench_harness(data: Path, outlier_ratio: float, repeats: int, threads: int, 
     import cv2
     import numpy as np
 
-    from i2pbench_matchers.baselines import OracleMatcher
-
     from .evaluate import eval_settings, evaluate_pair
     from .groundtruth import pixel_point_mutual
     from .loader import PreparedPairs
+    from .matcher import create_matcher
 
     cv2.setNumThreads(threads)
     pairs = PreparedPairs(data, "test")
     s = eval_settings(pairs.protocol, "opencv", 1)
-    oracle = OracleMatcher(outlier_ratio=outlier_ratio).setup("cpu")
+    oracle = create_matcher("oracle", outlier_ratio=outlier_ratio).setup("cpu")   # via the registry
     corrs = [oracle.match(*pairs.load(k)) for k in range(len(pairs))]  # the matcher, outside the timing
     parts = {"load": [], "ground_truth": [], "pnp_and_metrics": [], "total": []}
     for _ in range(repeats):

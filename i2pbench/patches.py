@@ -19,12 +19,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import transform_points
-from .pyramid import subsample_levels
+from .subsample import subsample_levels
 from .types import Intrinsics
 
 
 def point_nodes(points: np.ndarray, base_voxel_m: float = 0.025, num_stages: int = 4) -> list[np.ndarray]:
-    """The KPConv pyramid's point levels (see :mod:`i2pbench.pyramid`); the last is the coarse node set."""
+    """The KPConv pyramid's point levels (see :mod:`i2pbench.subsample`); the last is the coarse node set."""
     return subsample_levels(points, num_stages, base_voxel_m)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from i2pbench.patches import point_patches
-from i2pbench.pyramid import build_pyramid
+from i2pbench_matchers.matr.pyramid import build_pyramid
 from i2pbench.types import Intrinsics
 from i2pbench_matchers.matr.inputs import MATRInput, image_node_masks
 from i2pbench_matchers.matr.losses import LossConfig, teacher_loss

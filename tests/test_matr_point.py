@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from i2pbench.pyramid import build_pyramid
+from i2pbench_matchers.matr.pyramid import build_pyramid
 from i2pbench_matchers.matr.point_backbone import KERNEL_15, PointBackbone, kernel_points, knn_interpolate
 
 from conftest import as_tensor

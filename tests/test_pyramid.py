@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from i2pbench.pyramid import build_pyramid, calibrate_neighbor_limits, radius_neighbors
+from i2pbench_matchers.matr.pyramid import build_pyramid, calibrate_neighbor_limits, radius_neighbors
 
 @pytest.fixture(scope="module")
 def fix(matr_fixture):

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from i2pbench.patches import point_patches
-from i2pbench.pyramid import build_pyramid
+from i2pbench_matchers.matr.pyramid import build_pyramid
 from i2pbench.types import Intrinsics, Pair
 from i2pbench_matchers.matr.inputs import MATRInput, gray_image, image_node_masks, scaled_intrinsics
 from i2pbench_matchers.matr.model import PRESETS
@@ -149,7 +149,7 @@ def test_two_processes_follow_the_single_process_run(tiny_synthetic, tmp_path):
 
 
 def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
-    from i2pbench_matchers.matr.losses import LossConfig
+    from i2pbench_matchers.matr.losses import LossConfig, sample_fine_pairs
     from i2pbench_matchers.matr.pose_loss import pose_loss
     from i2pbench_matchers.matr.train_teacher import TeacherTask
 
@@ -171,7 +171,8 @@ def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
     pcd[gt["pcd_corr"]] = codes
     img.requires_grad_(True)
     pcd.requires_grad_(True)
-    value = pose_loss({"img_feats_f": img, "pcd_feats_f": pcd}, gt, batch, torch.Generator().manual_seed(0), LossConfig())
+    sel = sample_fine_pairs(len(gt["pcd_corr"]), LossConfig(), torch.Generator().manual_seed(0))
+    value = pose_loss({"img_feats_f": img, "pcd_feats_f": pcd}, gt, batch, sel)
     assert float(value) < 0.05                      # rotation (rad) + translation (m) error
     value.backward()
     assert img.grad.abs().sum() > 0 and pcd.grad.abs().sum() > 0

@@ -24,7 +24,9 @@ from scipy.spatial.transform import Rotation
 from i2pbench.geometry import backproject_depth, invert_rigid, transform_points
 from i2pbench.groundtruth import pixel_point_mutual
 from i2pbench.patches import patch_ground_truth, point_patches
-from i2pbench.pyramid import build_pyramid, subsample_levels
+from i2pbench.subsample import subsample_levels
+
+from .pyramid import build_pyramid
 from i2pbench.types import Intrinsics
 
 GRAY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721])  # skimage.color.rgb2gray
@@ -125,7 +127,7 @@ class MATRInput:
         image: (h, w) float32 mean-subtracted gray at model resolution.
         depth: (h, w) float32 metres at model resolution (zeros when the depth is not given).
         intrinsics: model-resolution intrinsics. scale: the integer down-scaling s.
-        points, neighbors, subsampling, upsampling: the graph pyramid (see i2pbench.pyramid).
+        points, neighbors, subsampling, upsampling: the graph pyramid (see .pyramid).
         img_node_mask: (Ni,) bool. pcd_node_mask: (Nc,) bool. pcd_knn_indices / pcd_knn_mask: (Nc, K).
         gt: training ground truth (empty at inference): ``cam_from_cloud`` (4, 4), ``img_corr_rc``
             (M, 2) and ``pcd_corr`` (M,) pixel-point pairs, ``img_points`` (h*w, 3) back-projected

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from .pose_loss import pose_loss
+
 
 @dataclass(frozen=True)
 class LossConfig:
@@ -155,8 +157,7 @@ def teacher_loss(feats: dict, batch: dict, cfg: LossConfig, generator: torch.Gen
         terms[name] = w * value
     total = terms["coarse"] + terms["fine"]
     if cfg.pose_weight > 0:
-        from .pose_loss import pose_loss
-
-        terms["pose"] = cfg.pose_weight * pose_loss(feats, gt, batch, generator, cfg)
+        sel = sample_fine_pairs(len(gt["pcd_corr"]), cfg, generator).to(gt["pcd_corr"].device)
+        terms["pose"] = cfg.pose_weight * pose_loss(feats, gt, batch, sel)
         total = total + terms["pose"]
     return {"loss": total, **terms, "fine_recall": recall, "skipped_terms": torch.tensor(float(skipped))}

@@ -55,7 +55,7 @@ class MATRConfig:
     max_points_train: int = 30000
     max_points_test: int = 0            # 0 = every point (the reference at 7-Scenes test)
     # used when a checkpoint carries no calibrated limits (official checkpoints): our calibration,
-    # i2pbench.pyramid.calibrate_neighbor_limits over the 7scenes-mini train clouds; overridable
+    # i2pbench_matchers.matr.pyramid.calibrate_neighbor_limits over the 7scenes-mini train clouds; overridable
     # per run with --param neighbor_limits=a,b,c,d
     default_neighbor_limits: tuple = (49, 42, 39, 39)
 
@@ -154,7 +154,7 @@ class MATR(nn.Module):
 
         Args:
             image: (H, W) mean-subtracted gray image. feats: (N0, 1) point features (ones).
-            points, neighbors, subsampling, upsampling: the graph pyramid (i2pbench.pyramid).
+            points, neighbors, subsampling, upsampling: the graph pyramid (matr.pyramid).
             fine_stride: 2 = fine image features only at even rows / columns (inference; exact there).
             image_precision: ``fp32`` (default, the reference's arithmetic) or ``bf16``: the image
                 backbone's convolutions in bfloat16 autocast, channels-last (an approximation offered

@@ -1,7 +1,7 @@
 """KPConv-FPN point backbone of 2D3D-MATR in pure PyTorch (no compiled extension).
 
 Pack mode, batch size 1: features are (N_i, C) per pyramid level; neighbour tables are (M, H)
-int64 indices padded with the support count (see :mod:`i2pbench.pyramid`). Outputs finest first:
+int64 indices padded with the support count (see :mod:`.pyramid`). Outputs finest first:
 [(N0, out), (N1, 2 d), (N2, 4 d), (N3, 16 d)] for ``init_dim`` d (decoders 24 d -> 8 d, 12 d -> 4 d,
 6 d -> 2 d, then ``out_proj``).
 """

@@ -1,7 +1,8 @@
 """The teacher's optional pose term (LossConfig.pose_weight, 0 = off as in the reference).
 
-On the fine loss's sampled ground-truth pairs: each sampled pixel is softly assigned to the
-sampled points by a softmax over its fine-feature similarities (temperature 0.1); its candidate is
+On a sample of ground-truth pixel-point pairs (``sel``: drawn by the caller exactly as the fine
+loss draws its own, a second draw from the same generator): each sampled pixel is softly assigned
+to the sampled points by a softmax over its fine-feature similarities (temperature 0.1); its candidate is
 the most similar point and its weight that point's probability. The weighted PnP of
 :mod:`i2pbench_matchers.weighted_pnp` (DLT + 10 Gauss-Newton steps, float64) then gives a pose
 whose clipped rotation + translation error is the loss; gradients reach the features through
@@ -13,13 +14,12 @@ from __future__ import annotations
 import torch
 
 from ..weighted_pnp import pose_loss_value, weighted_pnp
-from .losses import sample_fine_pairs
 
 TEMPERATURE = 0.1
 
 
-def pose_loss(feats: dict, gt: dict, batch: dict, generator: torch.Generator, cfg) -> torch.Tensor:
-    sel = sample_fine_pairs(len(gt["pcd_corr"]), cfg, generator).to(gt["pcd_corr"].device)
+def pose_loss(feats: dict, gt: dict, batch: dict, sel: torch.Tensor) -> torch.Tensor:
+    """Pose error of the weighted PnP on the ``sel`` indices of ``gt['pcd_corr']`` (a scalar)."""
     rc = gt["img_corr_rc"][sel]
     w_img = batch["image"].shape[1]
     a = feats["img_feats_f"][rc[:, 0] * w_img + rc[:, 1]]

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from i2pbench.loader import PreparedPairs, random_subset, stable_seed
-from i2pbench.pyramid import calibrate_neighbor_limits
+from .pyramid import calibrate_neighbor_limits
 
 from .inputs import build_input, photometric_jitter
 from .losses import LossConfig, teacher_loss
