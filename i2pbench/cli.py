@@ -285,9 +285,28 @@ def _print_eval(ev_dir: Path) -> None:
 
 
 @app.command("matchers")
-def list_matchers():
+def list_matchers(
+    params: Optional[str] = typer.Option(None, "--params", help="show this matcher's parameters (name, type, default)"),
+):
     """List the registered matchers (entry-point group i2pbench.matchers)."""
-    from .matcher import matcher_class, registered
+    from .matcher import UnknownMatcherError, matcher_class, registered
+    from .params import describe
+
+    if params:
+        try:
+            cls = matcher_class(params)
+        except UnknownMatcherError as exc:
+            _fail(str(exc))
+        if cls.Params is None:
+            console.print(f"{params} declares no parameters (it accepts any --param)")
+            return
+        table = Table(title=f"--param of {params}")
+        for col in ("name", "type", "default", "help"):
+            table.add_column(col)
+        for row in describe(cls.Params):
+            table.add_row(row["name"], row["type"], repr(row["default"]), row["help"])
+        console.print(table)
+        return
 
     table = Table(title="registered matchers")
     table.add_column("name")

@@ -5,6 +5,7 @@ A matcher is a class registered under the ``i2pbench.matchers`` entry-point grou
     class MyMatcher(Matcher):
         name = "mine"
         description = "one line shown by `i2pbench matchers`"
+        Params = MyParams                         # optional: a dataclass of typed parameters (--param)
         def __init__(self, **params): ...        # stores parameters, does nothing else
         def setup(self, device="cpu"): ...        # loads weights, builds modules; returns self
         def match(self, pair: Pair) -> Correspondences: ...
@@ -21,6 +22,7 @@ import difflib
 from importlib.metadata import entry_points
 from typing import ClassVar
 
+from .params import validate
 from .types import Correspondences, Pair, Target
 
 GROUP = "i2pbench.matchers"
@@ -32,8 +34,19 @@ class Matcher:
     uses_ground_truth: ClassVar[bool] = False
     uses_query_depth: ClassVar[bool] = False
 
+    # a dataclass declaring the parameters (types, defaults, help); None = accepts anything
+    # (third-party plug-ins written before declared parameters)
+    Params: ClassVar[type | None] = None
+
     def __init__(self, **params):
+        if self.Params is not None:   # unknown names and wrong types fail here, before any work
+            params = validate(self.Params, params, f"matcher {self.name!r}")
         self.params = dict(params)
+
+    @property
+    def opts(self):
+        """The parameters as the declared dataclass (defaults filled in)."""
+        return self.Params(**self.params) if self.Params is not None else None
 
     def setup(self, device: str = "cpu") -> "Matcher":
         self.device = device

@@ -147,9 +147,12 @@ def predict(
     out = Path(out)
     params = dict(params or {})
     if isinstance(matcher, str):
+        # the plug-in checks and casts its parameters here, before any work (unknown names, types)
         m = create_matcher(matcher, **(params | ({"checkpoint": checkpoint} if checkpoint else {})))
     else:
-        m, params = matcher, dict(getattr(matcher, "params", {}))
+        m = matcher
+    # run.json records the values the matcher runs with (cast; JSON types, so a rerun compares equal)
+    params = json.loads(json.dumps({k: v for k, v in getattr(m, "params", {}).items() if k != "checkpoint"}))
     pairs = PreparedPairs(data, split, occlusion, depth_to_matcher=True if m.uses_query_depth else None)
     if len(pairs) == 0:
         raise EmptySplitError(f"{data}: split {split!r} has no pairs (see its summary.json); nothing to predict")

@@ -9,6 +9,8 @@ configuration is the ``preset`` parameter (default ``paper``) and its neighbour 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 import torch
 
@@ -24,17 +26,25 @@ from .model import MATR, MATRConfig, preset
 CHECKPOINT_FORMAT = "i2pbench-teacher-1"
 
 
-def _as_bool(v) -> bool:
-    return str(v).lower() not in ("0", "false", "no")
+@dataclass(frozen=True)
+class TeacherParams:
+    """The teacher plug-in's ``--param`` names (see :class:`TeacherMatcher`)."""
 
+    checkpoint: str | None = field(default=None, metadata={"help": "i2pbench or official 2D3D-MATR checkpoint"})
+    preset: str = field(default="paper", metadata={"help": "configuration of an official checkpoint (paper, "
+                                                           "paper-rgbdv2)"})
+    neighbor_limits: tuple[int, ...] | None = field(default=None, metadata={"help": "a,b,c,d override"})
+    coarse_k: int | None = field(default=None, metadata={"help": "coarse mutual top-k (default: the config's)"})
+    coarse_threshold: float | None = field(default=None, metadata={"help": "coarse similarity threshold"})
+    fine_k: int | None = field(default=None, metadata={"help": "fine mutual top-k"})
+    fine_threshold: float | None = field(default=None, metadata={"help": "fine similarity threshold"})
+    max_points: int | None = field(default=None, metadata={"help": "cloud subsample (default: max_points_test)"})
+    depth_mask: bool = field(default=True, metadata={"help": "drop image patches without query depth (reference)"})
+    precision: str = field(default="fp32", metadata={"help": "fp32 (reference) or bf16 image backbone"})
 
-def cast_param(default, value):
-    """A ``--param`` value in the type of the field's default (bool from 0/false/no, tuples from "a,b")."""
-    if isinstance(default, bool):
-        return _as_bool(value)
-    if isinstance(default, tuple):
-        return tuple(type(default[0])(x) for x in str(value).split(",")) if isinstance(value, str) else tuple(value)
-    return type(default)(value)
+    def __post_init__(self):
+        if self.precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be fp32 or bf16, got {self.precision!r}")
 
 
 def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tuple[MATR, dict]:
@@ -97,13 +107,6 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
             "patch_pairs": torch.stack([img_node, pcd_node], 1).cpu().numpy(), "pcd_nodes": inp.points[-1]}
 
 
-def _precision(params: dict) -> str:
-    p = str(params.get("precision", "fp32")).lower()
-    if p not in ("fp32", "bf16"):
-        raise ValueError(f"precision must be fp32 or bf16, got {params.get('precision')!r}")
-    return p
-
-
 class TeacherMatcher(Matcher):
     """2D3D-MATR (the teacher), pure PyTorch.
 
@@ -126,6 +129,7 @@ class TeacherMatcher(Matcher):
     name = "teacher"
     description = "2D3D-MATR (pure PyTorch), from an i2pbench or official checkpoint"
     uses_query_depth = True
+    Params = TeacherParams
 
     @classmethod
     def from_model(cls, model: MATR, neighbor_limits, device: str = "cpu", **params) -> "TeacherMatcher":
@@ -137,12 +141,11 @@ class TeacherMatcher(Matcher):
 
     def setup(self, device: str = "cpu") -> "TeacherMatcher":
         self.device = device
-        if not self.params.get("checkpoint"):
+        p = self.opts
+        if not p.checkpoint:
             raise ValueError("the teacher needs --checkpoint PATH (an i2pbench or official 2D3D-MATR checkpoint)")
-        self.model, ckpt = load_checkpoint(self.params["checkpoint"], self.params.get("preset", "paper"), device)
-        limits = self.params.get("neighbor_limits") or ckpt.get("neighbor_limits") or self.model.cfg.default_neighbor_limits
-        if isinstance(limits, str):
-            limits = [int(v) for v in limits.split(",")]
+        self.model, ckpt = load_checkpoint(p.checkpoint, p.preset, device)
+        limits = p.neighbor_limits or ckpt.get("neighbor_limits") or self.model.cfg.default_neighbor_limits
         self.neighbor_limits = [int(v) for v in limits]
         if len(self.neighbor_limits) != self.model.cfg.num_stages:
             raise ValueError(f"neighbor_limits needs {self.model.cfg.num_stages} values, got {self.neighbor_limits}")
@@ -151,10 +154,10 @@ class TeacherMatcher(Matcher):
 
     def _read_run_params(self) -> None:
         """The per-pair options both set-ups share (the model must be in place)."""
-        mp = self.params.get("max_points")
-        self.max_points = int(self.model.cfg.max_points_test if mp is None else mp)
-        self.depth_mask = _as_bool(self.params.get("depth_mask", True))
-        self.precision = _precision(self.params)
+        p = self.opts
+        self.max_points = int(self.model.cfg.max_points_test if p.max_points is None else p.max_points)
+        self.depth_mask = p.depth_mask
+        self.precision = p.precision
 
     @classmethod
     def example_params(cls, workdir) -> dict:
@@ -177,8 +180,9 @@ class TeacherMatcher(Matcher):
         pts = random_subset(pair.points, self.max_points, pair.seed)
         inp = build_input(pair.image, pts, pair.intrinsics, self.model.cfg.input_config(), self.neighbor_limits,
                           depth=pair.depth if self.depth_mask else None)
-        kinds = {"coarse_k": int, "fine_k": int, "coarse_threshold": float, "fine_threshold": float}
-        opt = {k: kind(self.params[k]) for k, kind in kinds.items() if k in self.params}
+        p = self.opts
+        opt = {k: getattr(p, k) for k in ("coarse_k", "coarse_threshold", "fine_k", "fine_threshold")
+               if getattr(p, k) is not None}
         out = match_input(self.model, inp, self.device, **opt, image_precision=self.precision)
         return Correspondences(out["pixels_xy"], pts[out["point_indices"]], out["scores"],
                                {"patch_pairs": out["patch_pairs"], "pcd_nodes": out["pcd_nodes"]})

@@ -10,18 +10,19 @@ stored in every checkpoint.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from i2pbench.loader import PreparedPairs, random_subset, stable_seed
+from i2pbench.params import cast_fields, unknown_name_error
 from .pyramid import calibrate_neighbor_limits
 
 from .inputs import build_input, photometric_jitter
 from .losses import LossConfig, teacher_loss
 from .model import MATR, preset
-from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, cast_param
+from .teacher import CHECKPOINT_FORMAT, TeacherMatcher
 
 # per-preset optimisation defaults; the paper's are PROTOCOL.md section 7. The CPU preset sees
 # a few dozen pairs per epoch, so it decays more gently per epoch. Higher rates (3e-4, 1e-3)
@@ -65,14 +66,13 @@ class TeacherTask:
         loss = LossConfig()
         sample_cfg = SampleConfig()
         mfields, lfields, sfields = set(asdict(cfg)), set(asdict(loss)), set(asdict(sample_cfg))
-        unknown = set(params) - mfields - lfields - sfields
-        if unknown:
-            raise ValueError(f"unknown teacher parameters {sorted(unknown)}")
-
-        self.cfg = replace(cfg, **{k: cast_param(getattr(cfg, k), v) for k, v in params.items() if k in mfields})
-        self.loss_cfg = replace(loss, **{k: cast_param(getattr(loss, k), v) for k, v in params.items() if k in lfields})
-        self.sample_cfg = replace(sample_cfg, **{k: cast_param(getattr(sample_cfg, k), v)
-                                                 for k, v in params.items() if k in sfields})
+        for name in params:
+            if name not in mfields | lfields | sfields:
+                raise unknown_name_error(name, mfields | lfields | sfields | {"init"}, f"trainer {self.name!r}")
+        pick = lambda names: {k: v for k, v in params.items() if k in names}  # noqa: E731
+        self.cfg = cast_fields(cfg, pick(mfields))
+        self.loss_cfg = cast_fields(loss, pick(lfields))
+        self.sample_cfg = cast_fields(sample_cfg, pick(sfields))
         if not (0.0 <= self.sample_cfg.photometric <= 4.0):
             raise ValueError(f"photometric must be in [0, 4], got {self.sample_cfg.photometric}")
         self.train_pairs = PreparedPairs(self.data, "train")

@@ -9,13 +9,14 @@ exported ``model.pt`` holds only teacher parameters: it loads into the ``teacher
 
 from __future__ import annotations
 
-from dataclasses import asdict, fields, replace
+from dataclasses import asdict, fields
 
 import torch
 import torch.nn as nn
 
+from i2pbench.params import cast_fields
 from i2pbench_matchers.matr.model import MATR
-from i2pbench_matchers.matr.teacher import TeacherMatcher, cast_param
+from i2pbench_matchers.matr.teacher import TeacherMatcher
 from i2pbench_matchers.matr.train_teacher import TeacherTask
 
 from .candidates import training_candidates
@@ -54,7 +55,7 @@ class TeaMatchTask(TeacherTask):
                 tm_params[k] = params.pop(k)
         super().__init__(data, preset_name, params)
         base = TeaMatchConfig()
-        self.tm = replace(base, **{k: cast_param(getattr(base, k), v) for k, v in tm_params.items()}).validate()
+        self.tm = cast_fields(base, tm_params).validate()
         self.ablation = ablation
 
     def config(self) -> dict:
