@@ -86,15 +86,18 @@ def gauss_newton(points, uv, w, r, t, steps: int = 10, damping: float = 1e-9):
 
 
 def weighted_pnp(points: torch.Tensor, pixels_xy: torch.Tensor, k: torch.Tensor, w: torch.Tensor,
-                 steps: int = 10) -> tuple[torch.Tensor, torch.Tensor]:
+                 steps: int = 10, init: tuple[torch.Tensor, torch.Tensor] | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Pose (R, t), p_cam = R p + t, from weighted 2D-3D correspondences.
 
     Args:
         points: (N, 3) cloud frame (metres). pixels_xy: (N, 2) pixels (x, y). k: (3, 3) intrinsics.
         w: (N,) non-negative weights (N >= 6 with enough non-zero weight).
+        init: a starting pose (R, t), e.g. a detached robust PnP-RANSAC solve; default the weighted
+            DLT. Gradients reach ``w`` through the Gauss-Newton steps either way.
     """
     uv = normalised_coords(pixels_xy, k)
-    r, t = weighted_dlt(points, uv, w)
+    r, t = (init[0].detach(), init[1].detach()) if init is not None else weighted_dlt(points, uv, w)
     return gauss_newton(points, uv, w, r, t, steps)
 
 
@@ -110,3 +113,11 @@ def pose_loss_value(r, t, r_gt, t_gt, clip_rad: float = 0.5, clip_m: float = 0.5
     """Clipped rotation (rad) + translation (m) error, so an outlier solve cannot dominate."""
     rot, tra = pose_error(r, t, r_gt, t_gt)
     return torch.clamp(rot, max=clip_rad) + torch.clamp(tra, max=clip_m)
+
+
+def smooth_pose_loss(r, t, r_gt, t_gt) -> torch.Tensor:
+    """e / (1 + e) of e = rotation (rad) + translation (m) error: saturates like the clip, but
+    keeps a gradient everywhere (the clip has none beyond it)."""
+    rot, tra = pose_error(r, t, r_gt, t_gt)
+    e = rot + tra
+    return e / (1 + e)

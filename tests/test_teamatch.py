@@ -155,3 +155,40 @@ def test_export_loads_into_the_teacher_with_identical_outputs(tasks, tmp_path):
     heads = TeachabilityHeads(32, 64, TeaMatchConfig())
     assert sum(p.numel() for p in heads.parameters()) > 0           # training-only parameters exist ...
     assert len(ckpt["model"]) == len(MATR(tm.cfg).state_dict())     # ... and none are exported
+
+
+def test_corrected_readings_give_the_regulariser_a_signal(real_mini):
+    """On a trained teacher (the shipped mini checkpoint): the centred logit's targets vary ~100x
+    more than the literal cos / 0.1's, the candidates are mostly the teacher's own pairs, p spreads
+    more, and each term has a gradient on the teacher."""
+    from i2pbench_matchers.teamatch.diagnose import diagnose
+
+    ckpt = str(__import__("conftest").REPO / "checkpoints" / "teacher-cpu-7scenes-mini.pt")
+    fixed = diagnose(ckpt, str(real_mini.out), 1, {}, threads=2)[0]
+    literal = diagnose(ckpt, str(real_mini.out), 1, {"ablation": "reading=literal"}, threads=2)[0]
+    assert fixed["target_var"] > 100 * literal["target_var"] and fixed["target_var"] > 1e-4
+    assert fixed["gt_pair_share"] < 0.6 < 0.9 < literal["gt_pair_share"]
+    # every term reaches the teacher (a random teacher has no inlier candidates, q = 0, so the
+    # SoftIR term is flat there: this needs a trained one)
+    for term in ("corr", "inlier", "pose"):
+        assert fixed[f"grad_{term}"] > 1e-4, (term, fixed)
+    assert fixed["p_std"] > 1.5 * literal["p_std"]
+    for key in ("r2", "softir", "mean_q"):
+        assert np.isfinite(fixed[key])
+
+
+def test_clamped_probe_confidence_keeps_a_preference():
+    """A probe that recovers y in (0.1, 0.9) well: clamp keeps p's spread (and its order), the
+    literal sigmoid squeezes it into [0.52, 0.71]."""
+    from i2pbench_matchers.teamatch.teachability import probe_confidence
+
+    g = torch.Generator().manual_seed(0)
+    h = torch.cat([torch.randn(400, 15, generator=g, dtype=torch.float64), torch.ones(400, 1, dtype=torch.float64)], 1)
+    direction = torch.nn.functional.normalize(torch.randn(15, generator=g, dtype=torch.float64), dim=0)
+    y = (0.5 + 0.15 * h[:, :15] @ direction).clamp(0.05, 0.95)      # a preference the probe can express
+    w = ridge_solution(h[:200], y[:200], 1e-2)
+    p_meta = h[200:] @ w
+    clamp, sig = probe_confidence(p_meta, "clamp"), probe_confidence(p_meta, "sigmoid")
+    assert clamp.std() > 0.1 and sig.std() < 0.04 and clamp.std() > 3 * sig.std()
+    assert torch.corrcoef(torch.stack([clamp, y[200:]]))[0, 1] > 0.95
+    assert float(sig.min()) > 0.5 and float(sig.max()) < 0.74

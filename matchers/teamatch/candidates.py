@@ -1,10 +1,15 @@
 """Training-time candidates M = {(u_j, x_j, s_j, g_j)} from the teacher's current features (TEAMATCH.md).
 
-Coarse patch pairs: the teacher's mutual top-k pairs (as at inference) plus, by default, the
-ground-truth patch pairs, de-duplicated. Inside each pair every stride-sampled patch pixel keeps
-its top-k points by fine cosine similarity (no threshold). s_j = cosine / temperature, g_j the
-index of the candidate's coarse pair. At most ``max_candidates`` per sample: the coarse pairs are
-shuffled and taken whole until the cap (sampling uniformly over patch pairs).
+Coarse patch pairs: the teacher's mutual top-k pairs (as at inference; never empty, coarse matching
+falls back to 96 pairs), plus the ground-truth patch pairs when ``add_gt_pairs`` (the literal
+reading; off by default: they made 94-97 % of the candidates). Inside each pair the stride-sampled
+patch pixels keep their top-k points by fine cosine similarity (no threshold).
+s_j = (cosine - logit_center) / temperature: a centred logit, 0 at the teacher's fine acceptance
+threshold (similarity (cos + 1) / 2 = 0.75, i.e. cos = 0.5); ``logit_center = 0`` is the literal
+reading. g_j is the index of the candidate's coarse pair. At most ``max_candidates`` per sample:
+``candidate_cap = "per-pair"`` keeps every coarse pair and subsamples the pixels inside each (the
+probes then see many patches); ``"whole-pairs"`` (literal) shuffles the pairs and takes them whole
+until the cap (~5 pairs at 480x640).
 """
 
 from __future__ import annotations
@@ -51,12 +56,17 @@ def training_candidates(feats: dict, batch: dict, model_cfg, cfg: TeaMatchConfig
         levels = torch.bucketize(img_node, torch.tensor(offsets[1:], device=dev), right=True)
         pixels = [p.to(dev) for p in image_patch_pixels(h, w, model_cfg.grid_hw)]
         per_pair = torch.tensor([p.shape[1] for p in pixels], device=dev)[levels] * cfg.fine_topk
-        order = torch.randperm(len(keys), generator=generator).to(dev)
-        keep = order[torch.cumsum(per_pair[order], 0) <= cfg.max_candidates]
-        if len(keep) == 0:
-            keep = order[:1]
-        keep = keep.sort()[0]
-        img_node, pcd_node, levels = img_node[keep], pcd_node[keep], levels[keep]
+        pixels_per_pair = None
+        if cfg.candidate_cap == "whole-pairs":
+            order = torch.randperm(len(keys), generator=generator).to(dev)
+            keep = order[torch.cumsum(per_pair[order], 0) <= cfg.max_candidates]
+            if len(keep) == 0:
+                keep = order[:1]
+            keep = keep.sort()[0]
+            img_node, pcd_node, levels = img_node[keep], pcd_node[keep], levels[keep]
+        elif int(per_pair.sum()) > cfg.max_candidates:
+            # every pair stays; each keeps the same number of its pixels (at least one)
+            pixels_per_pair = max(1, cfg.max_candidates // (len(keys) * cfg.fine_topk))
         pad = torch.cat([f_p, torch.zeros_like(f_p[:1])], 0)
         out = {k: [] for k in ("pix", "pt", "img_node", "pcd_node", "pair")}
         for lvl, pix_table in enumerate(pixels):
@@ -64,6 +74,9 @@ def training_candidates(feats: dict, batch: dict, model_cfg, cfg: TeaMatchConfig
             if len(sel) == 0:
                 continue
             pix = pix_table[img_node[sel] - offsets[lvl]]                          # (P, Ki)
+            if pixels_per_pair is not None and pix.shape[1] > pixels_per_pair:
+                cols = torch.randperm(pix.shape[1], generator=generator)[:pixels_per_pair].to(dev)
+                pix = pix[:, cols.sort()[0]]
             pts = batch["pcd_knn_indices"][pcd_node[sel]]                          # (P, Kc)
             valid = batch["pcd_knn_mask"][pcd_node[sel]]
             sim = f_i[pix] @ pad[pts].transpose(1, 2)                              # (P, Ki, Kc)
@@ -78,5 +91,5 @@ def training_candidates(feats: dict, batch: dict, model_cfg, cfg: TeaMatchConfig
             out["pcd_node"].append(pcd_node[sel][b])
             out["pair"].append(sel[b])
         res = {k: torch.cat(v) if v else torch.zeros(0, dtype=torch.long, device=dev) for k, v in out.items()}
-    res["logit"] = (f_i[res["pix"]] * f_p[res["pt"]]).sum(1) / cfg.logit_temperature
+    res["logit"] = ((f_i[res["pix"]] * f_p[res["pt"]]).sum(1) - cfg.logit_center) / cfg.logit_temperature
     return res

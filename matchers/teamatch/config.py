@@ -22,7 +22,7 @@ class TeaMatchConfig:
     target_temperature: float = 1.0     # y_j = sigmoid(s_j / tau)
     detach_targets: bool = True
     max_candidates: int = 4096
-    add_gt_pairs: bool = True           # coarse pairs = predicted mutual top-k + ground-truth pairs
+    add_gt_pairs: bool = False          # also the ground-truth patch pairs (literal reading: True)
     d: int = 256                        # phi output width
     d_h: int = 16                       # probe width
     d_b: int = 16                       # low-rank bottleneck
@@ -35,7 +35,15 @@ class TeaMatchConfig:
     inlier_delta_m: float = 0.05
     pose_grad: str = "full"             # full (differentiable PnP) or proxy (detached solve)
     pose_steps: int = 10
-    pose_max_candidates: int = 512      # meta candidates fed to the weighted PnP (random subset; ours)
+    pose_max_candidates: int = 512      # meta candidates fed to the weighted PnP (subset; ours)
+    # the corrected readings (TEAMATCH.md "Corrections"); `--ablation reading=literal` restores the
+    # first implementation's literal readings as one ablation row
+    logit_center: float = 0.5           # s_j = (cos - center) / T: 0 at the teacher's fine threshold (literal: 0)
+    probe_output: str = "clamp"         # p_j = clamp(P_meta, 0, 1) | sigmoid (literal) | logit (probes fit s_j / tau)
+    candidate_cap: str = "per-pair"     # per-pair: subsample pixels in every coarse pair | whole-pairs (literal)
+    pose_start: str = "ransac"          # Gauss-Newton from a detached PnP-RANSAC pose | dlt (literal)
+    pose_loss: str = "smooth"           # e / (1 + e) | clip (literal: clamp at 0.5 rad + 0.5 m)
+    pose_subset: str = "pair"           # candidates drawn across coarse pairs | random (literal)
 
     def loss_set(self) -> set[str]:
         if self.losses == "none":
@@ -66,6 +74,11 @@ class TeaMatchConfig:
             raise ValueError(f"pose_grad must be full or proxy, not {self.pose_grad!r}")
         if self.inlier_residual not in ("reprojection", "3d"):
             raise ValueError(f"inlier_residual must be reprojection or 3d, not {self.inlier_residual!r}")
+        for name, allowed in (("probe_output", ("clamp", "sigmoid", "logit")),
+                              ("candidate_cap", ("per-pair", "whole-pairs")), ("pose_start", ("ransac", "dlt")),
+                              ("pose_loss", ("smooth", "clip")), ("pose_subset", ("pair", "random"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, not {getattr(self, name)!r}")
         return self
 
 
@@ -88,4 +101,8 @@ ABLATIONS = {
     "modes=context": {"modes": "context"},
     "modes=lowrank": {"modes": "lowrank"},
     "modes=all": {},
+    # the spec's first readings taken literally (before the 2026-12-15 corrections)
+    "reading=literal": {"logit_center": 0.0, "probe_output": "sigmoid", "add_gt_pairs": True,
+                        "candidate_cap": "whole-pairs", "pose_start": "dlt", "pose_loss": "clip",
+                        "pose_subset": "random"},
 }

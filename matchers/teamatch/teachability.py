@@ -12,7 +12,10 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from ..weighted_pnp import pose_loss_value, weighted_pnp
+from i2pbench.pose import solve_pnp_opencv
+from i2pbench.types import Intrinsics
+
+from ..weighted_pnp import pose_loss_value, smooth_pose_loss, weighted_pnp
 from .config import TeaMatchConfig
 
 
@@ -141,13 +144,19 @@ def teach_losses(feats: dict, batch: dict, cand: dict, heads: TeachabilityHeads,
     if int(teach.sum()) < 2 * cfg.d_h or int(meta.sum()) < 2 * cfg.d_h or not losses:
         return {}
     z_cat, radius = pair_concat(feats, cand, batch)
-    y = torch.sigmoid(cand["logit"] / cfg.target_temperature)
+    # the probes' regression target: y = sigmoid(s / tau) on its (0, 1) scale, or the logit s / tau
+    # itself (probe_output = "logit")
+    y = cand["logit"] / cfg.target_temperature
+    if cfg.probe_output != "logit":
+        y = torch.sigmoid(y)
     if cfg.detach_targets:
         y = y.detach()
     resid, res_ok = candidate_residuals(cand, batch, cfg)
     delta = cfg.inlier_delta_m if cfg.inlier_residual == "3d" else cfg.inlier_delta_px
     q = torch.exp(-(resid / delta) ** 2).detach()
     terms = {k: [] for k in ("corr", "inlier", "pose")}
+    diag = {k: [] for k in ("r2", "p_std", "softir")}
+    y_var = y[meta].detach().var()
     for mode, probe in heads.probes.items():
         z = heads.phi(degrade(z_cat, mode, heads, cfg, radius, generator))
         if mode == "lowrank":
@@ -155,30 +164,54 @@ def teach_losses(feats: dict, batch: dict, cand: dict, heads: TeachabilityHeads,
         hh = probe(z)
         w_star = ridge_solution(hh[teach], y[teach], cfg.ridge_lambda)
         p_meta = hh[meta] @ w_star.to(hh.dtype)
+        l_corr = ((p_meta - y[meta]) ** 2).mean()
         if "corr" in losses:
-            terms["corr"].append(((p_meta - y[meta]) ** 2).mean())
-        p = torch.sigmoid(p_meta)
+            terms["corr"].append(l_corr)
+        p = probe_confidence(p_meta, cfg.probe_output)
+        ok = res_ok[meta]
+        soft_ir = (p[ok] * q[meta][ok]).sum() / (p[ok].sum() + 1e-8)
         if "inlier" in losses:
-            ok = res_ok[meta]
-            soft_ir = (p[ok] * q[meta][ok]).sum() / (p[ok].sum() + 1e-8)
             terms["inlier"].append(1.0 - soft_ir)
         if "pose" in losses:
             terms["pose"].append(_pose_term(p, cand, meta, batch, cfg, generator))
+        diag["r2"].append(1.0 - l_corr.detach() / (y_var + 1e-12))
+        diag["p_std"].append(p.detach().std())
+        diag["softir"].append(soft_ir.detach())
     out = {f"teach_{k}": torch.stack(v).mean() for k, v in terms.items() if v}
     beta = {"corr": cfg.beta_corr, "inlier": cfg.beta_inlier, "pose": cfg.beta_pose}
     out["teach"] = sum(beta[k] * out[f"teach_{k}"] for k in terms if terms[k])
+    # diagnostics (logged, no gradient): probe R^2 = 1 - L_corr / var(Y_meta), the spread of p,
+    # SoftIR beside the mean q of the meta candidates (the SoftIR of a probe with no preference)
+    out |= {f"diag_{k}": torch.stack(v).mean() for k, v in diag.items()}
+    out["diag_mean_q"] = q[meta][res_ok[meta]].mean() if bool(res_ok[meta].any()) else torch.tensor(0.0)
+    out["diag_target_var"] = y_var
     return out
+
+
+def probe_confidence(p_meta: torch.Tensor, how: str) -> torch.Tensor:
+    """p_j from the probe's prediction: ``clamp`` to [0, 1] (the default: P_meta regresses y on
+    y's own scale, so its preference survives), ``sigmoid`` (the paper's formula taken literally:
+    squeezes P_meta in (0, 1) into [0.5, 0.73]) or ``logit`` (sigmoid of a predicted logit)."""
+    if how == "clamp":
+        return p_meta.clamp(0.0, 1.0)
+    if how in ("sigmoid", "logit"):
+        return torch.sigmoid(p_meta)
+    raise ValueError(f"unknown probe_output {how!r}")
 
 
 def _pose_term(p: torch.Tensor, cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig,
                generator: torch.Generator) -> torch.Tensor:
-    """L_pose on (a random subset of at most ``pose_max_candidates`` of) the meta candidates, weights p_j."""
+    """L_pose on (a subset of at most ``pose_max_candidates`` of) the meta candidates, weights p_j.
+
+    Corrected reading (defaults): the subset spreads over the coarse pairs (``pose_subset =
+    "pair"``: an equal share of each pair, so inliers from several patches are present),
+    Gauss-Newton starts from a detached PnP-RANSAC pose of the subset (``pose_start = "ransac"``;
+    the weighted DLT when RANSAC fails) and the loss is the smooth e / (1 + e). Literal: a random
+    subset, the DLT start and the clip at 0.5 rad + 0.5 m (no gradient beyond it)."""
     gt = batch["gt"]
     w_img = batch["image"].shape[1]
     idx = torch.nonzero(meta, as_tuple=True)[0]
-    sub = torch.arange(len(idx), device=idx.device)
-    if len(idx) > cfg.pose_max_candidates:   # the PnP's float64 backward dominates the step otherwise
-        sub = torch.randperm(len(idx), generator=generator)[: cfg.pose_max_candidates].to(idx.device)
+    sub = pose_subset(cand["pair"][idx], cfg.pose_max_candidates, cfg.pose_subset, generator)
     idx = idx[sub]
     pix = cand["pix"][idx]
     pixels = torch.stack([(pix % w_img).double(), (pix // w_img).double()], 1)
@@ -187,10 +220,46 @@ def _pose_term(p: torch.Tensor, cand: dict, meta: torch.Tensor, batch: dict, cfg
     cam = gt["cam_from_cloud"].double()
     weights = p[sub].double()
     if cfg.pose_grad == "full":
-        r, t = weighted_pnp(pts, pixels, k, weights, cfg.pose_steps)
-        return pose_loss_value(r, t, cam[:3, :3], cam[:3, 3]).to(p.dtype)
+        init = ransac_start(pixels, pts, k, cfg.inlier_delta_px / batch["scale"]) if cfg.pose_start == "ransac" else None
+        r, t = weighted_pnp(pts, pixels, k, weights, cfg.pose_steps, init=init)
+        loss = smooth_pose_loss if cfg.pose_loss == "smooth" else pose_loss_value
+        return loss(r, t, cam[:3, :3], cam[:3, 3]).to(p.dtype)
     with torch.no_grad():   # proxy: detached solve, gradient through the weights of its reprojection error
         r, t = weighted_pnp(pts, pixels, k, weights.detach(), cfg.pose_steps)
         proj = project_xy(pts @ r.T + t, k)
         err = torch.clamp(((proj - pixels).norm(dim=1) * batch["scale"] / cfg.inlier_delta_px) ** 2, max=1.0)
     return ((weights * err).sum() / (weights.sum() + 1e-8)).to(p.dtype)
+
+
+def pose_subset(pair: torch.Tensor, cap: int, how: str, generator: torch.Generator) -> torch.Tensor:
+    """Indices (into ``pair``) of at most ``cap`` candidates: ``random`` uniformly, ``pair`` an equal
+    share of every coarse pair (the rest of the cap, if any, uniformly)."""
+    n = len(pair)
+    if n <= cap:
+        return torch.arange(n, device=pair.device)
+    order = torch.randperm(n, generator=generator).to(pair.device)
+    if how == "random":
+        return order[:cap]
+    ids, group = torch.unique(pair[order], return_inverse=True)
+    share = max(1, cap // len(ids))
+    # rank of each candidate within its pair, in the random order (a stable sort keeps that order)
+    by_group = torch.argsort(group, stable=True)
+    starts = torch.searchsorted(group[by_group], torch.arange(len(ids), device=pair.device))
+    rank = torch.empty(n, dtype=torch.long, device=pair.device)
+    rank[by_group] = torch.arange(n, device=pair.device) - starts[group[by_group]]
+    first = order[rank < share]
+    rest = order[rank >= share]
+    return torch.cat([first, rest])[:cap]
+
+
+def ransac_start(pixels: torch.Tensor, points: torch.Tensor, k: torch.Tensor, threshold_px: float):
+    """A detached PnP-RANSAC pose (R, t) of the candidates, or None when RANSAC finds none
+    (the caller then starts from the weighted DLT). 2,000 iterations: a start, not the answer."""
+    kk = k.detach().cpu().numpy()
+    intr = Intrinsics(float(kk[0, 0]), float(kk[1, 1]), float(kk[0, 2]), float(kk[1, 2]))
+    res = solve_pnp_opencv(pixels.detach().cpu().numpy(), points.detach().cpu().numpy(), intr,
+                           reprojection_px=threshold_px, max_iterations=2000, confidence=0.99)
+    if not res.success:
+        return None
+    t = torch.as_tensor(res.cam_from_cloud, dtype=points.dtype, device=points.device)
+    return t[:3, :3], t[:3, 3]
