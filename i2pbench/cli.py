@@ -438,6 +438,42 @@ def evaluate_cmd(
     _evaluate_checked(run, solver, ransac_seeds)
 
 
+@app.command("compare")
+def compare_cmd(
+    a: list[Path] = typer.Option(..., "--a", help="run(s) of method A (eval --out or a run folder); one per seed"),
+    b: list[Path] = typer.Option(..., "--b", help="run(s) of method B, evaluated on the same pairs"),
+    label_a: str = typer.Option("A", help="name of A in the table"),
+    label_b: str = typer.Option("B", help="name of B in the table"),
+    boot: int = typer.Option(2000, help="bootstrap replicates"),
+    out: Optional[Path] = typer.Option(None, help="also write the result as JSON here"),
+):
+    """Paired per-pair differences B - A (IR, FMR, RR, PIR) with bootstrap 95 % intervals."""
+    from .compare import CompareError, compare
+    from .io import atomic_write_json
+
+    if boot < 100:
+        _fail("--boot must be >= 100")
+    try:
+        res = compare(a, b, boot=boot, labels=(label_a, label_b))
+    except (CompareError, OSError, KeyError) as exc:
+        _fail(str(exc))
+    table = Table(title=f"{label_b} - {label_a} on {res['pairs']} pairs "
+                        f"(seeds: {res['seeds'][label_a]} / {res['seeds'][label_b]})")
+    for col in ("metric", f"{label_a} %", f"{label_b} %", "delta (points)", "95 % CI"):
+        table.add_column(col, justify="right" if col != "metric" else "left")
+    for name, m in res["metrics"].items():
+        lo, hi = m["ci95"]
+        table.add_row(name.upper(), f"{100 * m[label_a]:.1f}", f"{100 * m[label_b]:.1f}", f"{100 * m['delta']:+.1f}",
+                      f"[{100 * lo:+.1f}, {100 * hi:+.1f}]" + (" *" if lo > 0 or hi < 0 else ""))
+    console.print(table)
+    console.print("* the interval excludes 0")
+    if res.get("pairs_not_in_every_run"):
+        console.print(f"[yellow]{res['pairs_not_in_every_run']} pairs are missing from some run; compared on the rest")
+    if out:
+        atomic_write_json(out, res)
+        console.print(f"wrote {out}")
+
+
 @app.command("report")
 def report_cmd(
     results: list[str] = typer.Option(..., help="result folder (eval --out, run or eval folder), optionally DIR:LABEL; repeatable"),

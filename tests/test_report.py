@@ -112,3 +112,29 @@ def test_rows_from_another_prepared_folder_are_refused(two_runs, tmp_path):
         r.write_text(json.dumps(d))
     with pytest.raises(ReportError, match="data folders"):
         write_report([(two_runs / "exact", None), (other, "other")], tmp_path / "out", figures=False)
+
+
+def test_compare_recovers_a_known_difference_and_finds_none_between_equals(tiny_synthetic, tmp_path):
+    """Oracle with 1,000 correspondences against the same with 50 % of them replaced by outliers:
+    the IR difference is -0.5 by construction and lies in the interval; a run against itself has an
+    interval around 0."""
+    from i2pbench.compare import compare
+
+    data = tiny_synthetic[2].out
+    for name, params in (("exact", {"count": 1000}), ("half", {"count": 1000, "outlier_ratio": 0.5})):
+        evaluate(predict(data, "oracle", tmp_path / name, params=params, show_progress=False), show_progress=False)
+    res = compare([tmp_path / "exact"], [tmp_path / "half"], boot=500)
+    ir = res["metrics"]["ir"]
+    assert ir["A"] > 0.95
+    lo, hi = ir["ci95"]
+    assert lo <= -0.5 + 0.02 and -0.5 - 0.02 <= hi and hi < 0      # contains the known -0.5, excludes 0
+    same = compare([tmp_path / "exact"], [tmp_path / "exact"], boot=500)["metrics"]
+    for m in same.values():
+        assert m["ci95"][0] <= 0 <= m["ci95"][1] and m["delta"] == 0
+    from typer.testing import CliRunner
+
+    from i2pbench.cli import app
+
+    out = CliRunner().invoke(app, ["compare", "--a", str(tmp_path / "exact"), "--b", str(tmp_path / "half"),
+                                   "--boot", "200", "--out", str(tmp_path / "cmp.json")])
+    assert out.exit_code == 0 and "IR" in out.output and (tmp_path / "cmp.json").is_file()

@@ -1,0 +1,97 @@
+"""``compare``: is B better than A, or is it noise? Paired per-pair differences with bootstrap CIs.
+
+Both sides are evaluated runs (one per training seed, or one each) on the same pairs. Per pair,
+each side's metric is averaged over its seeds; the difference B - A is then averaged over pairs,
+and its 95 % interval comes from a bootstrap over pairs (pairs resampled with replacement; with
+several seeds on both sides, seeds are resampled inside each bootstrap replicate as well, so the
+interval covers training-seed noise too). RR's RANSAC-seed spread (``--ransac-seeds`` at
+evaluation) is reported beside it. Metrics: IR, FMR, RR, and PIR when both sides have it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+METRICS = ("ir", "fmr", "rr", "pir")
+
+
+class CompareError(ValueError):
+    pass
+
+
+@dataclass
+class Side:
+    label: str
+    tables: list          # one pandas DataFrame (results.csv) per seed run, indexed by pair_id
+    evals: list[Path]
+
+
+def load_side(runs: list[Path], label: str) -> Side:
+    import pandas as pd
+
+    from .report import check_protocols, find_entries
+
+    entries = [e for r in runs for e in find_entries(Path(r))]
+    levels = {e.occlusion for e in entries}
+    if len(levels) > 1:
+        raise CompareError(f"{label}: give one occlusion level per run (found {sorted(levels)}); "
+                           "pass RUN/occlusion-0.20 etc.")
+    check_protocols(entries)
+    tables = [pd.read_csv(e.eval_dir / "results.csv").set_index("pair_id") for e in entries]
+    return Side(label, tables, [e.eval_dir for e in entries])
+
+
+def _per_pair(side: Side, metric: str, pairs) -> np.ndarray:
+    """(seeds, pairs) values of ``metric``."""
+    return np.stack([t.loc[pairs, metric].to_numpy(np.float64) for t in side.tables])
+
+
+def compare(a_runs: list[Path], b_runs: list[Path], boot: int = 2000, seed: int = 0,
+            labels: tuple[str, str] = ("A", "B")) -> dict:
+    """Paired differences B - A per metric: mean, 95 % bootstrap interval, and per-side means.
+
+    Raises:
+        CompareError: the sides were evaluated on different protocols / splits / folders, or share
+            no pair.
+    """
+    from .report import ReportError, check_protocols, find_entries
+
+    try:
+        a, b = load_side(a_runs, labels[0]), load_side(b_runs, labels[1])
+        check_protocols([e for r in list(a_runs) + list(b_runs) for e in find_entries(Path(r))])
+    except ReportError as exc:
+        raise CompareError(str(exc)) from None
+    ids = [set(t.index) for t in a.tables + b.tables]
+    common = sorted(set.intersection(*ids))
+    if not common:
+        raise CompareError("the two sides share no pair_id")
+    rng = np.random.default_rng(seed)
+    n = len(common)
+    out = {"pairs": n, "seeds": {labels[0]: len(a.tables), labels[1]: len(b.tables)},
+           "pairs_not_in_every_run": len(set.union(*ids)) - n,
+           "metrics": {}}
+    for metric in METRICS:
+        if not all(metric in t.columns and t.loc[common, metric].notna().all() for t in a.tables + b.tables):
+            continue
+        va, vb = _per_pair(a, metric, common), _per_pair(b, metric, common)     # (seeds, pairs)
+        delta = vb.mean(0) - va.mean(0)
+        reps = np.empty(boot)
+        for k in range(boot):
+            idx = rng.integers(0, n, n)
+            sa = rng.integers(0, len(va), len(va))
+            sb = rng.integers(0, len(vb), len(vb))
+            reps[k] = vb[sb][:, idx].mean() - va[sa][:, idx].mean()
+        lo, hi = np.percentile(reps, [2.5, 97.5])
+        out["metrics"][metric] = {
+            labels[0]: float(va.mean()), labels[1]: float(vb.mean()), "delta": float(delta.mean()),
+            "ci95": [float(lo), float(hi)],
+            "seed_std": {labels[0]: float(va.mean(1).std()), labels[1]: float(vb.mean(1).std())},
+        }
+    for side, runs in ((a, labels[0]), (b, labels[1])):
+        if all("rr_std" in t.columns for t in side.tables):
+            out.setdefault("rr_ransac_std", {})[runs] = float(np.mean([t.loc[common, "rr_std"].mean()
+                                                                        for t in side.tables]))
+    return out
