@@ -6,6 +6,8 @@
 logged step times, which include waiting for samples; validation is not counted).
 ``--evals``: a folder holding one ``step-NNNNNN/occlusion-0.00`` eval run per snapshot (made by
 ``i2pbench eval --checkpoint RUN/snapshots/model-stepNNNNNN.pt --out EVALS/step-NNNNNN``).
+RR is the reference's single PnP-RANSAC run; "RR, 5 RANSAC orders" the mean +- std over 5 shuffled
+input orders (``i2pbench evaluate --run ... --ransac-seeds 5``) when that evaluation exists.
 ``--by-frame a,b,c``: also give the metrics (mean over pairs) of test pairs whose query frame lies in
 [a, b), [b, c), ...: how far from the training frames a model still registers (the generalisation
 check of reports/teacher_cpu.md). ``--offset`` adds steps trained before the run (an ``--init``).
@@ -31,10 +33,12 @@ def step_hours(train_log: Path) -> dict[int, float]:
     return out
 
 
-def eval_summary(run: Path) -> tuple[dict, Path]:
+def eval_summary(run: Path, ransac_seeds: int = 1) -> tuple[dict, Path] | tuple[None, None]:
+    """The newest OpenCV evaluation of ``run`` made with ``ransac_seeds`` PnP input orders."""
     evals = sorted(run.glob("eval-opencv-*/summary.json"), key=lambda p: p.stat().st_mtime)
+    evals = [e for e in evals if json.loads(e.read_text())["settings"]["ransac_seeds"] == ransac_seeds]
     if not evals:
-        raise FileNotFoundError(f"{run}: no eval-opencv-*/summary.json (run `i2pbench evaluate`)")
+        return None, None
     return json.loads(evals[-1].read_text()), evals[-1].parent
 
 
@@ -58,18 +62,23 @@ def main(argv=None):
     a = ap.parse_args(argv)
     hours = step_hours(a.run / "train_log.csv")
     edges = [int(x) for x in a.by_frame.split(",")] if a.by_frame else []
-    head = "| steps | CPU h | PIR | IR | FMR | RR |"
+    head = "| steps | CPU h | PIR | IR | FMR | RR | RR, 5 RANSAC orders |"
     extra = ""
     if edges:
         extra = "".join(f" IR / RR frames {lo}-{hi - 1} |" for lo, hi in zip(edges[:-1], edges[1:]))
     print(head + extra)
-    print("|" + "---|" * (6 + max(0, len(edges) - 1)))
+    print("|" + "---|" * (7 + max(0, len(edges) - 1)))
     for step_dir in sorted(a.evals.glob("step-*")):
         step = int(step_dir.name.split("-")[1])
         summary, eval_dir = eval_summary(step_dir / "occlusion-0.00")
+        if summary is None:
+            raise SystemExit(f"{step_dir}: no evaluation with one RANSAC order (run `i2pbench eval` first)")
         m = summary["mean_over_scenes"]
+        five, _ = eval_summary(step_dir / "occlusion-0.00", 5)
+        rr5 = (f"{100 * five['rr_over_ransac_seeds']['mean']:.1f} +- {100 * five['rr_over_ransac_seeds']['std']:.1f}"
+               if five else "-")
         line = (f"| {step + a.offset:,} | {hours.get(step, float('nan')):.2f} | {100 * m['pir']:.1f} | "
-                f"{100 * m['ir']:.1f} | {100 * m['fmr']:.1f} | {100 * m['rr']:.1f} |")
+                f"{100 * m['ir']:.1f} | {100 * m['fmr']:.1f} | {100 * m['rr']:.1f} | {rr5} |")
         for b in by_frame(eval_dir, edges) if edges else []:
             line += f" {b['ir']:.1f} / {b['rr']:.1f} ({b['pairs']}) |"
         print(line)

@@ -167,7 +167,7 @@ def test_corrected_readings_give_the_regulariser_a_signal(real_mini):
     fixed = diagnose(ckpt, str(real_mini.out), 1, {}, threads=2)[0]
     literal = diagnose(ckpt, str(real_mini.out), 1, {"ablation": "reading=literal"}, threads=2)[0]
     assert fixed["target_var"] > 100 * literal["target_var"] and fixed["target_var"] > 1e-4
-    assert fixed["gt_pair_share"] < 0.6 < 0.9 < literal["gt_pair_share"]
+    assert fixed["in_gt_pair_share"] < 0.6 < 0.9 < literal["in_gt_pair_share"]
     # every term reaches the teacher (a random teacher has no inlier candidates, q = 0, so the
     # SoftIR term is flat there: this needs a trained one)
     for term in ("corr", "inlier", "pose"):

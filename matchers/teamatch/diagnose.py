@@ -4,10 +4,15 @@
         --data data/synthetic --samples 3 [--ablation reading=literal] [--param k=v ...]
 
 For each of ``--samples`` train samples (the training task's own sampling, seeded): the number of
-candidates and the share that came from ground-truth pairs, the probe target's variance, probe R^2
+candidates and the share of them lying in ground-truth patch pairs (100 % when the GT pairs are
+added, as the literal reading does; for the teacher's own pairs, its coarse precision), the probe
+target's variance, probe R^2
 (1 - L_corr / var(Y_meta)), the spread of p, SoftIR beside the mean q (the SoftIR of a probe with no
 preference), each term's value, and the norm of each term's gradient on the teacher's parameters
-(a term whose gradient on the teacher is ~0 cannot change the teacher). Prints a markdown table.
+(a term whose gradient on the teacher is ~0 cannot change the teacher). The heads (phi, probes)
+are freshly initialised here, as at the start of fine-tuning, so R^2 says how well untrained
+probes transfer from the teach to the meta split (negative: worse than the mean). Prints a
+markdown table.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ def diagnose(checkpoint: str, data: str, samples: int, params: dict, threads: in
         n_c = feats["pcd_feats_c"].shape[0]
         gt_keys = set((gt["node_img"] * n_c + gt["node_pcd"]).tolist())
         cand_keys = (cand["img_node"] * n_c + cand["pcd_node"]).tolist()
-        row["gt_pair_share"] = sum(c in gt_keys for c in cand_keys) / max(1, len(cand_keys))
+        row["in_gt_pair_share"] = sum(c in gt_keys for c in cand_keys) / max(1, len(cand_keys))
         for key in ("diag_target_var", "diag_r2", "diag_p_std", "diag_softir", "diag_mean_q"):
             row[key[5:]] = float(out[key])
         for term in TERMS:
@@ -73,7 +78,7 @@ def main(argv=None):
     if a.ablation:
         params["ablation"] = a.ablation
     rows = diagnose(a.checkpoint, a.data, a.samples, params, a.threads)
-    keys = ["sample", "candidates", "gt_pair_share", "target_var", "r2", "p_std", "softir", "mean_q",
+    keys = ["sample", "candidates", "in_gt_pair_share", "target_var", "r2", "p_std", "softir", "mean_q",
             "corr", "inlier", "pose", "grad_corr", "grad_inlier", "grad_pose"]
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
