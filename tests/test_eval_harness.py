@@ -40,7 +40,8 @@ def test_oracle_and_random_on_synthetic(tiny_synthetic, tmp_path):
     s = run_eval(data, "oracle", tmp_path / "exact", patches=True)
     assert s["oracle"] is True and s["status"] == {"ok": s["pairs"]} and s["pairs"] > 0
     m = s["mean_over_scenes"]
-    assert m["ir"] == m["fmr"] == m["rr"] == m["pir"] == m["pmr"] == 1.0
+    assert m["ir"] == m["fmr"] == m["rr"] == m["pmr"] == 1.0
+    assert 1.0 - 1e-12 < m["pir"] <= 1.0          # n / (n + 1e-12), the reference's denominator
     s = run_eval(data, "oracle", tmp_path / "out70", outlier_ratio=0.7)
     assert abs(s["mean_over_pairs"]["ir"] - 0.30) < 0.02
     s = run_eval(data, "random", tmp_path / "random", count=300)
@@ -53,7 +54,7 @@ def test_oracle_pir_on_real_mini(real_mini, tmp_path):
     """PIR needs the patch-level ground truth (~1 s per pair): run with -m slow."""
     s = run_eval(real_mini.out, "oracle", tmp_path / "patches", patches=True)
     m = s["mean_over_scenes"]
-    assert m["ir"] == m["fmr"] == m["rr"] == m["pir"] == m["pmr"] == 1.0
+    assert m["ir"] == m["fmr"] == m["rr"] == m["pmr"] == 1.0 and 1.0 - 1e-12 < m["pir"] <= 1.0
 
 
 @pytest.mark.shared_data
