@@ -157,6 +157,8 @@ def teach_losses(feats: dict, batch: dict, cand: dict, heads: TeachabilityHeads,
     terms = {k: [] for k in ("corr", "inlier", "pose")}
     diag = {k: [] for k in ("r2", "p_std", "softir")}
     y_var = y[meta].detach().var()
+    # the pose subset and its RANSAC start depend on the candidates only: once per sample, not per mode
+    pose_setup = _pose_setup(cand, meta, batch, cfg, generator) if "pose" in losses else None
     for mode, probe in heads.probes.items():
         z = heads.phi(degrade(z_cat, mode, heads, cfg, radius, generator))
         if mode == "lowrank":
@@ -173,7 +175,7 @@ def teach_losses(feats: dict, batch: dict, cand: dict, heads: TeachabilityHeads,
         if "inlier" in losses:
             terms["inlier"].append(1.0 - soft_ir)
         if "pose" in losses:
-            terms["pose"].append(_pose_term(p, cand, meta, batch, cfg, generator))
+            terms["pose"].append(_pose_term(p, pose_setup, batch, cfg))
         diag["r2"].append(1.0 - l_corr.detach() / (y_var + 1e-12))
         diag["p_std"].append(p.detach().std())
         diag["softir"].append(soft_ir.detach())
@@ -199,16 +201,14 @@ def probe_confidence(p_meta: torch.Tensor, how: str) -> torch.Tensor:
     raise ValueError(f"unknown probe_output {how!r}")
 
 
-def _pose_term(p: torch.Tensor, cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig,
-               generator: torch.Generator) -> torch.Tensor:
-    """L_pose on (a subset of at most ``pose_max_candidates`` of) the meta candidates, weights p_j.
+def _pose_setup(cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig, generator: torch.Generator):
+    """The pose term's candidates (a subset of at most ``pose_max_candidates`` of the meta
+    candidates, as indices into them), their pixels and points, and the Gauss-Newton start.
 
     Corrected reading (defaults): the subset spreads over the coarse pairs (``pose_subset =
     "pair"``: an equal share of each pair, so inliers from several patches are present),
     Gauss-Newton starts from a detached PnP-RANSAC pose of the subset (``pose_start = "ransac"``;
-    the weighted DLT when RANSAC fails) and the loss is the smooth e / (1 + e). Literal: a random
-    subset, the DLT start and the clip at 0.5 rad + 0.5 m (no gradient beyond it)."""
-    gt = batch["gt"]
+    the weighted DLT when RANSAC fails). Literal: a random subset and the DLT start."""
     w_img = batch["image"].shape[1]
     idx = torch.nonzero(meta, as_tuple=True)[0]
     sub = pose_subset(cand["pair"][idx], cfg.pose_max_candidates, cfg.pose_subset, generator)
@@ -216,12 +216,21 @@ def _pose_term(p: torch.Tensor, cand: dict, meta: torch.Tensor, batch: dict, cfg
     pix = cand["pix"][idx]
     pixels = torch.stack([(pix % w_img).double(), (pix // w_img).double()], 1)
     pts = batch["points"][0][cand["pt"][idx]].double()
-    k = gt["intrinsics"].double()
-    cam = gt["cam_from_cloud"].double()
+    k = batch["gt"]["intrinsics"].double()
+    init = None
+    if cfg.pose_grad == "full" and cfg.pose_start == "ransac":
+        init = ransac_start(pixels, pts, k, cfg.inlier_delta_px / batch["scale"])
+    return {"sub": sub, "pixels": pixels, "points": pts, "k": k, "init": init}
+
+
+def _pose_term(p: torch.Tensor, setup: dict, batch: dict, cfg: TeaMatchConfig) -> torch.Tensor:
+    """L_pose with weights p_j on the candidates of :func:`_pose_setup`: the smooth e / (1 + e)
+    (default) or the literal clip at 0.5 rad + 0.5 m (no gradient beyond it)."""
+    sub, pixels, pts, k = setup["sub"], setup["pixels"], setup["points"], setup["k"]
+    cam = batch["gt"]["cam_from_cloud"].double()
     weights = p[sub].double()
     if cfg.pose_grad == "full":
-        init = ransac_start(pixels, pts, k, cfg.inlier_delta_px / batch["scale"]) if cfg.pose_start == "ransac" else None
-        r, t = weighted_pnp(pts, pixels, k, weights, cfg.pose_steps, init=init)
+        r, t = weighted_pnp(pts, pixels, k, weights, cfg.pose_steps, init=setup["init"])
         loss = smooth_pose_loss if cfg.pose_loss == "smooth" else pose_loss_value
         return loss(r, t, cam[:3, :3], cam[:3, 3]).to(p.dtype)
     with torch.no_grad():   # proxy: detached solve, gradient through the weights of its reprojection error
