@@ -34,6 +34,11 @@ bash scripts/teamatch_comparison.sh
 $P -m i2pbench_matchers.matr.bench overfit --data data/synthetic --lr 1e-3 --steps 60
 $P -m i2pbench_matchers.matr.bench overfit --data data/synthetic --lr 1e-4 --steps 100
 
+# TeaMatch's signal (issue 11): diagnostics on a trained teacher, corrected and literal readings
+# (reports/teamatch_diagnostics/)
+#   $P -m i2pbench_matchers.teamatch.diagnose --checkpoint runs/teacher-cpu-mini-long/snapshots/model-step002000.pt \
+#       --data data/7scenes-mini --samples 3 [--ablation reading=literal]
+
 # ---------------------------------------------------------------------------------------------
 # Teachers that register (issue 10): longer runs, more training queries, bf16, in chunks.
 # Two runs at a time with --threads 1 each (two 2-thread processes on 2 cores slow each other
@@ -50,6 +55,21 @@ $I train teacher --data data/7scenes-mini --preset cpu --init checkpoints/teache
 $I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
     --max-steps 20000 --threads 1 --val-pairs 0 --precision bf16 --param photometric=0.5 \
     --snapshot-every 500 --time-budget 120 --out runs/teacher-cpu-mini-q5
+#     last chunk alone on the machine: 2 threads, samples built inline (a DataLoader worker beside a
+#     2-thread step halves its speed on 2 cores)
+$I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 37 --out runs/teacher-cpu-mini-q5 --resume
+# ship both (float16) and evaluate them with the occlusion sweep
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-mini-long/model.pt checkpoints/teacher-cpu-7scenes-mini-3k.pt
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-mini-q5/model.pt checkpoints/teacher-cpu-7scenes-mini-q5.pt
+for name in 3k q5; do
+    $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-$name.pt --data data/7scenes-mini \
+        --out runs/eval-teacher-cpu-mini-$name --occlusion $OCC
+    $I evaluate --run runs/eval-teacher-cpu-mini-$name/occlusion-0.00 --ransac-seeds 5
+done
+$I report --results runs/eval-teacher-cpu-mini-3k:"teacher-cpu, 3,654 steps" \
+    --results runs/eval-teacher-cpu-mini-q5:"teacher-cpu, q5 data" --out reports/teacher_cpu/7scenes-mini-long
 # (c) bf16 against fp32 over the same first 300 steps of (a): same start, data, seed and draws
 $I train teacher --data data/7scenes-mini --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
     --max-steps 300 --threads 1 --val-pairs 0 --precision bf16 --out runs/teacher-cpu-mini-bf16-300
@@ -61,6 +81,7 @@ for run in teacher-cpu-mini-long teacher-cpu-mini-q5; do
     for snap in runs/$run/snapshots/model-step*.pt; do
         step=$(basename "$snap" .pt | sed 's/model-step//')
         $I eval --matcher teacher --checkpoint "$snap" --data data/7scenes-mini --out runs/scaling/$run/step-$step
+        $I evaluate --run runs/scaling/$run/step-$step/occlusion-0.00 --ransac-seeds 5
     done
     $P scripts/scaling_table.py --run runs/$run --evals runs/scaling/$run --offset 654 --by-frame 400,500,600
 done

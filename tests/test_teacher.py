@@ -342,6 +342,10 @@ def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
     good = tmp_path / "good.pt"
     torch.save({"model": {"w": torch.zeros(3)}}, good)
     truncated.write_bytes(good.read_bytes()[:40])
+    (run / "checkpoint.pt").write_bytes(truncated.read_bytes())   # --resume on a truncated checkpoint
+    res = subprocess.run([sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", data, "--out", str(run),
+                          "--resume", "--workers", "0"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert res.returncode == 2 and "not a readable training checkpoint" in res.stdout, res.stdout + res.stderr
     with pytest.raises(ValueError, match="not a readable"):
         load_checkpoint(truncated, "cpu")
     with pytest.raises(ValueError, match="is a directory"):
