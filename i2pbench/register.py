@@ -246,9 +246,18 @@ def correspondence_picture(image, intr: Intrinsics, corr, cam_from_cloud, thresh
         ax.scatter(px[:, 0], px[:, 1], s=3, c="0.7")
         title = f"{len(px)} correspondences; no pose found"
     ax.set_title(title, fontsize=10)
+    _frame(ax, intr)
+    return _save(plt, fig, out_png)
+
+
+def _frame(ax, intr: Intrinsics) -> None:
+    """Image axes: the image's pixel extent, y down, no ticks."""
     ax.set_xlim(0, intr.width)
     ax.set_ylim(intr.height, 0)
     ax.axis("off")
+
+
+def _save(plt, fig, out_png: Path) -> Path:
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
@@ -272,10 +281,5 @@ def projection_picture(image, intr: Intrinsics, points, cam_from_cloud, gt, out_
             inside = front & (px[:, 0] >= 0) & (px[:, 0] < intr.width) & (px[:, 1] >= 0) & (px[:, 1] < intr.height)
             ax.scatter(px[inside, 0], px[inside, 1], s=0.6, c=cam[inside, 2], cmap="turbo", alpha=0.5)
             ax.set_title(f"{name}: {int(inside.sum())} of {len(sub)} points in view (colour = depth)", fontsize=10)
-        ax.set_xlim(0, intr.width)
-        ax.set_ylim(intr.height, 0)
-        ax.axis("off")
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=100)
-    plt.close(fig)
-    return out_png
+        _frame(ax, intr)
+    return _save(plt, fig, out_png)
