@@ -85,3 +85,10 @@ for run in teacher-cpu-mini-long teacher-cpu-mini-q5; do
     done
     $P scripts/scaling_table.py --run runs/$run --evals runs/scaling/$run --offset 654 --by-frame 400,500,600
 done
+
+# Next session: continue the q5 run. runs/ is not kept between sessions, so start from the shipped
+# weights (float16 -> float32; Adam's moments and the step counter start afresh, the per-epoch
+# decay restarts at 1e-4): the logs of the runs so far are in reports/teacher_cpu/logs/.
+#   $I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5.pt \
+#       --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+#       --snapshot-every 500 --time-budget 120 --out runs/teacher-cpu-mini-q5b
