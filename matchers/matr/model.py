@@ -109,9 +109,9 @@ class MATR(nn.Module):
 
     def set_channels_last(self, enabled: bool = True) -> None:
         """Lay the image backbone's weights and input out channels-last. Training with
-        ``--precision bf16`` calls this: oneDNN's bfloat16 convolutions (and their backward) are
-        fast only in that layout (CPU-preset train step 1.27 s -> 0.81 s at 1 thread, against
-        1.12 s for bf16 in the default layout). Values are the same; only strides change."""
+        ``--precision bf16`` calls this: oneDNN's bfloat16 convolutions (and their backward) run
+        in that layout without re-laying-out every input (the inference bf16 path does the same).
+        Values are the same; only strides change. Measured step times: reports/teacher_cpu.md."""
         fmt = torch.channels_last if enabled else torch.contiguous_format
         self.img_backbone.to(memory_format=fmt)
         self.channels_last = enabled
