@@ -527,8 +527,7 @@ def train_cmd(
                             ("--checkpoint-every", checkpoint_every), ("--val-every", val_every),
                             ("--snapshot-every", snapshot_every)):
         if value < 0:
-            console.print(f"[red]error:[/] {opt_name} must be >= 0, got {value}")
-            raise typer.Exit(2)
+            _fail(f"{opt_name} must be >= 0, got {value}")
     try:
         task_cls = trainer_task(name)
         params = _parse_params(param)
@@ -547,8 +546,7 @@ def train_cmd(
         if value != unset:
             s[key] = value
     if not (time_budget >= 0 and time_budget < float("inf")):
-        console.print(f"[red]error:[/] --time-budget must be a number of minutes >= 0, got {time_budget}")
-        raise typer.Exit(2)
+        _fail(f"--time-budget must be a number of minutes >= 0, got {time_budget}")
     s |= {"workers": workers, "threads": threads, "precision": precision, "time_budget_s": 60.0 * time_budget,
           "snapshot_every": snapshot_every}
     try:

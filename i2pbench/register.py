@@ -32,6 +32,7 @@ from .io import (FrameError, atomic_write_json, depth_to_metres, file_sha256, pa
                  read_depth_raw)
 from .metrics import correspondence_residuals_m, inlier_ratio, rotation_error_deg, translation_error_m
 from .pose import MIN_CORRESPONDENCES, solve
+from .report_figures import _plt
 from .types import Intrinsics, Pair, Target
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts", ".npy")
@@ -215,12 +216,6 @@ def register(image_path: Path, cloud_path: Path, intrinsics: str, matcher: str, 
         projection_picture(image, intr, points, pose.cam_from_cloud if found else None, gt, out / "projection.png"))]
     atomic_write_json(out / "pose.json", result)
     return result
-
-
-def _plt():
-    from .report_figures import _plt as plt
-
-    return plt()
 
 
 def correspondence_picture(image, intr: Intrinsics, corr, cam_from_cloud, threshold_px: float, out_png: Path) -> Path:
