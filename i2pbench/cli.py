@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -60,7 +61,7 @@ def _run_prepare(raw: Path, out: Path, protocol: str, workers: int, export: bool
         card = load_protocol(protocol)
         result = prepare(raw, out, card, workers=workers, export_matr_metadata=export)
     except (DatasetLayoutError, PrepareError, OSError, ValueError) as exc:  # OSError: unwritable --out, ...
-        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
     _print_summary(result)
     return result
@@ -127,7 +128,7 @@ def prepare_synthetic(
         cfg = SyntheticConfig.from_protocol(card, scenes=scenes, seed=seed, frames=frames, sequences=sequences,
                                             misregistration=misregistration or None)
     except (FileNotFoundError, ValueError) as exc:
-        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
     out = out or Path("data") / Path(protocol).stem
     raw = out / "raw"
@@ -144,16 +145,36 @@ def prepare_synthetic(
 
 
 @app.command("protocols")
-def list_protocols():
-    """List the shipped protocol cards."""
+def list_protocols(
+    keys: bool = typer.Option(False, "--keys", help="list every key a card may hold, with type, default and help"),
+    check: Optional[Path] = typer.Option(None, help="parse this card and report the first problem (exit 2)"),
+):
+    """List the shipped protocol cards (or their keys, or check a card of your own)."""
     from .protocol import available_protocols, load_protocol
+    from .protocol_spec import describe_card
 
+    if check is not None:
+        try:
+            p = load_protocol(check)
+        except (OSError, ValueError) as exc:
+            _fail(str(exc))
+        console.print(f"{check}: card {p.name!r} v{p.version} is valid ({p.dataset.format}, split rule {p.split.rule})")
+        return
+    if keys:
+        for section, rows in describe_card().items():
+            table = Table(title=escape(f"[{section}]"))
+            for col in ("key", "type", "default", "help"):
+                table.add_column(col)
+            for row in rows:
+                table.add_row(row["name"], row["type"], repr(row["default"]), row["help"])
+            console.print(table)
+        return
     table = Table(title="protocol cards")
     for col in ("name", "version", "description"):
         table.add_column(col)
     for name in available_protocols():
         p = load_protocol(name)
-        table.add_row(name, p.version, p.data.get("description", ""))
+        table.add_row(name, p.version, p.description)
     console.print(table)
 
 
@@ -196,7 +217,7 @@ SOLVERS = ("opencv", "pycolmap")
 
 def _fail(message: str) -> None:
     """A user error: one red line, exit code 2, no traceback."""
-    console.print(f"[red]error:[/] {message}", soft_wrap=True)
+    console.print(f"[red]error:[/] {escape(message)}", soft_wrap=True)
     raise typer.Exit(2)
 
 
@@ -320,29 +341,9 @@ def list_matchers(
     console.print(table)
 
 
-@app.command("eval")
-def eval_cmd(
-    matcher: str = typer.Option(..., help="registered matcher name (see `i2pbench matchers`)"),
-    data: Path = typer.Option(..., help="prepared folder"),
-    out: Path = typer.Option(..., help="output folder (one run folder per occlusion level inside)"),
-    param: list[str] = typer.Option([], "--param", help="matcher parameter key=value (repeatable)"),
-    checkpoint: Optional[Path] = typer.Option(None, help="weights for the matcher"),
-    split: str = typer.Option("test", help="train, val or test"),
-    occlusion: str = typer.Option("0", help="comma-separated occlusion ratios, e.g. 0.2,0.4,0.6 (0 is always added)"),
-    solver: str = typer.Option("opencv", help="opencv (the reference's P3P RANSAC) or pycolmap (LO-RANSAC)"),
-    ransac_seeds: int = typer.Option(1, help="repeat PnP with K shuffled input orders; RR is the mean"),
-    device: str = typer.Option("cpu", help="cpu or cuda"),
-    shard: Optional[str] = typer.Option(None, help="i/n: predict only this share of the pairs (then `i2pbench merge`)"),
-    overwrite: bool = typer.Option(False, help="replace predictions made with another configuration"),
-    fail_fast: bool = typer.Option(False, help="stop at the first matcher error instead of recording it"),
-):
-    """Predict (cached, resumable) then evaluate, for every occlusion level."""
-    from .matcher import UnknownMatcherError
-    from .predict import RunConfigMismatch, predict
-
-    # every option is checked before any prediction is made
+def _run_options(param, checkpoint, occlusion, device, shard, out):
+    """Check the options shared by `predict` and `eval` before any prediction is made."""
     levels = _parse_occlusion(occlusion)
-    _check_run_options(solver, ransac_seeds)
     _check_device(device)
     i, n = _parse_shard(shard)
     if checkpoint is not None and not checkpoint.is_file():
@@ -350,17 +351,71 @@ def eval_cmd(
                                                 else "no such file"))
     if out.exists() and not out.is_dir():
         _fail(f"--out {out}: exists and is not a folder")
+    return levels, (i, n), _parse_params(param)
+
+
+def _predict_levels(matcher, data, out, params, checkpoint, split, levels, device, shard, overwrite, fail_fast):
+    """Predict every occlusion level into OUT/occlusion-X.XX; yields each run folder when done."""
+    from .matcher import UnknownMatcherError
+    from .predict import RunConfigMismatch, predict
+
     for level in levels:
         run_dir = out / f"occlusion-{level:.2f}"
         try:
-            predict(data, matcher, run_dir, params=_parse_params(param), split=split, occlusion=level,
+            predict(data, matcher, run_dir, params=params, split=split, occlusion=level,
                     checkpoint=str(checkpoint) if checkpoint else None, device=device, overwrite=overwrite,
-                    fail_fast=fail_fast, shard=(i, n))
+                    fail_fast=fail_fast, shard=shard)
         except (UnknownMatcherError, RunConfigMismatch, OSError, ValueError) as exc:
-            console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+            console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
             raise typer.Exit(2) from None
-        if n > 1:
-            console.print(f"shard {i}/{n} of {run_dir} done; run `i2pbench merge --run {run_dir}` after all shards")
+        yield run_dir
+
+
+_MATCHER_OPT = typer.Option(..., help="registered matcher name (see `i2pbench matchers`)")
+_DATA_OPT = typer.Option(..., help="prepared folder")
+_OUT_OPT = typer.Option(..., help="output folder (one run folder per occlusion level inside)")
+_PARAM_OPT = typer.Option([], "--param", help="matcher parameter key=value (repeatable)")
+_CKPT_OPT = typer.Option(None, help="weights for the matcher")
+_SPLIT_OPT = typer.Option("test", help="train, val or test")
+_OCC_OPT = typer.Option("0", help="comma-separated occlusion ratios, e.g. 0.2,0.4,0.6 (0 is always added)")
+_DEVICE_OPT = typer.Option("cpu", help="cpu or cuda")
+_SHARD_OPT = typer.Option(None, help="i/n: predict only this share of the pairs (then `i2pbench evaluate --run`)")
+_OVERWRITE_OPT = typer.Option(False, help="replace predictions made with another configuration")
+_FAIL_FAST_OPT = typer.Option(False, help="stop at the first matcher error instead of recording it")
+
+
+@app.command("predict")
+def predict_cmd(
+    matcher: str = _MATCHER_OPT, data: Path = _DATA_OPT, out: Path = _OUT_OPT, param: list[str] = _PARAM_OPT,
+    checkpoint: Optional[Path] = _CKPT_OPT, split: str = _SPLIT_OPT, occlusion: str = _OCC_OPT,
+    device: str = _DEVICE_OPT, shard: Optional[str] = _SHARD_OPT, overwrite: bool = _OVERWRITE_OPT,
+    fail_fast: bool = _FAIL_FAST_OPT,
+):
+    """Predict only (cached, resumable), for every occlusion level; `i2pbench evaluate --run` scores them."""
+    levels, shard_in, params = _run_options(param, checkpoint, occlusion, device, shard, out)
+    for run_dir in _predict_levels(matcher, data, out, params, checkpoint, split, levels, device, shard_in,
+                                   overwrite, fail_fast):
+        what = f"shard {shard_in[0]}/{shard_in[1]} of " if shard_in[1] > 1 else ""
+        console.print(f"predicted {what}{run_dir}; evaluate with `i2pbench evaluate --run {run_dir}`")
+
+
+@app.command("eval")
+def eval_cmd(
+    matcher: str = _MATCHER_OPT, data: Path = _DATA_OPT, out: Path = _OUT_OPT, param: list[str] = _PARAM_OPT,
+    checkpoint: Optional[Path] = _CKPT_OPT, split: str = _SPLIT_OPT, occlusion: str = _OCC_OPT,
+    solver: str = typer.Option("opencv", help="opencv (the reference's P3P RANSAC) or pycolmap (LO-RANSAC)"),
+    ransac_seeds: int = typer.Option(1, help="repeat PnP with K shuffled input orders; RR is the mean"),
+    device: str = _DEVICE_OPT, shard: Optional[str] = _SHARD_OPT, overwrite: bool = _OVERWRITE_OPT,
+    fail_fast: bool = _FAIL_FAST_OPT,
+):
+    """Predict (cached, resumable) then evaluate, for every occlusion level."""
+    _check_run_options(solver, ransac_seeds)   # every option is checked before any prediction is made
+    levels, shard_in, params = _run_options(param, checkpoint, occlusion, device, shard, out)
+    for run_dir in _predict_levels(matcher, data, out, params, checkpoint, split, levels, device, shard_in,
+                                   overwrite, fail_fast):
+        if shard_in[1] > 1:
+            console.print(f"shard {shard_in[0]}/{shard_in[1]} of {run_dir} done; run "
+                          f"`i2pbench evaluate --run {run_dir}` after all shards")
             continue
         _evaluate_checked(run_dir, solver, ransac_seeds)
 
@@ -404,18 +459,6 @@ def register_cmd(
     console.print(f"wrote {out / 'pose.json'}, {', '.join(Path(p).name for p in res['pictures'])}")
 
 
-@app.command("merge")
-def merge_cmd(
-    run: list[Path] = typer.Option(..., help="run folder(s) whose shards have finished"),
-    solver: str = typer.Option("opencv", help="opencv or pycolmap"),
-    ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders"),
-):
-    """Evaluate run folders filled by several shards (missing predictions count as failures)."""
-    _check_run_options(solver, ransac_seeds)
-    for r in run:
-        _evaluate_checked(r, solver, ransac_seeds)
-
-
 def _evaluate_checked(run: Path, solver: str, ransac_seeds: int) -> None:
     from .evaluate import evaluate
 
@@ -429,13 +472,15 @@ def _evaluate_checked(run: Path, solver: str, ransac_seeds: int) -> None:
 
 @app.command("evaluate")
 def evaluate_cmd(
-    run: Path = typer.Option(..., help="a run folder with predictions"),
+    run: list[Path] = typer.Option(..., help="run folder(s) with predictions (repeatable: e.g. after shards)"),
     solver: str = typer.Option("opencv", help="opencv or pycolmap"),
     ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders"),
 ):
-    """Re-evaluate cached predictions (e.g. with another solver) without running the matcher."""
+    """Evaluate cached predictions without running the matcher (another solver, or runs filled by
+    `--shard` predictions: missing predictions count as failures)."""
     _check_run_options(solver, ransac_seeds)
-    _evaluate_checked(run, solver, ransac_seeds)
+    for r in run:
+        _evaluate_checked(r, solver, ransac_seeds)
 
 
 @app.command("compare")
@@ -449,7 +494,7 @@ def compare_cmd(
 ):
     """Paired per-pair differences B - A (IR, FMR, RR, PIR) with bootstrap 95 % intervals."""
     from .compare import CompareError, compare
-    from .io import atomic_write_json
+    from .files import atomic_write_json
 
     if boot < 100:
         _fail("--boot must be >= 100")
@@ -488,7 +533,7 @@ def report_cmd(
     try:
         written = write_report(parsed, out, reported=reported, figures=figures)
     except ReportError as exc:
-        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
     for p in written:
         console.print(f"wrote {p}")
@@ -537,7 +582,7 @@ def train_cmd(
             params["ablation"] = ablation
         task = task_cls(data, preset, params)
     except (LookupError, ValueError, FileNotFoundError) as exc:
-        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
     s = task_cls.default_settings(preset)
     for key, value, unset in (("max_steps", max_steps, 0), ("epochs", epochs, 0), ("batch", batch, 0), ("lr", lr, 0.0),
@@ -552,7 +597,7 @@ def train_cmd(
     try:
         summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
     except (OSError, ValueError) as exc:  # FileExistsError: a run without --resume
-        console.print(f"[red]error:[/] {exc}", soft_wrap=True)
+        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
     if int(__import__("os").environ.get("RANK", "0")) == 0:
         console.print(summary)

@@ -5,7 +5,8 @@ each side's metric is averaged over its seeds; the difference B - A is then aver
 and its 95 % interval comes from a bootstrap over pairs (pairs resampled with replacement; with
 several seeds on both sides, seeds are resampled inside each bootstrap replicate as well, so the
 interval covers training-seed noise too). RR's RANSAC-seed spread (``--ransac-seeds`` at
-evaluation) is reported beside it. Metrics: IR, FMR, RR, and PIR when both sides have it.
+evaluation) is reported beside it. Metrics: the schema's compared columns
+(:data:`i2pbench.results_schema.COMPARED`: IR, FMR, PIR, RR), PIR only when both sides have it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-METRICS = ("ir", "fmr", "rr", "pir")
+from .results_schema import COMPARED
 
 
 class CompareError(ValueError):
@@ -73,7 +74,7 @@ def compare(a_runs: list[Path], b_runs: list[Path], boot: int = 2000, seed: int 
     out = {"pairs": n, "seeds": {labels[0]: len(a.tables), labels[1]: len(b.tables)},
            "pairs_not_in_every_run": len(set.union(*ids)) - n,
            "metrics": {}}
-    for metric in METRICS:
+    for metric in COMPARED:
         if not all(metric in t.columns and t.loc[common, metric].notna().all() for t in a.tables + b.tables):
             continue
         va, vb = _per_pair(a, metric, common), _per_pair(b, metric, common)     # (seeds, pairs)

@@ -1,7 +1,8 @@
 """``evaluate``: cached predictions -> per-pair metrics and summaries. Never runs a matcher.
 
-Writes ``RUN/eval-<key>/results.csv`` (one row per pair), ``summary.json`` (per-scene values, the
-mean over scenes - the published convention - and the mean over pairs) and ``eval.json`` (the
+Writes ``RUN/eval-<key>/results.csv`` (one row per pair, columns in :mod:`i2pbench.results_schema`),
+``summary.json`` (per-scene values, the mean over scenes - the published convention - and the mean
+over pairs; ``mean`` is the one the card's ``evaluation.aggregate`` names) and ``eval.json`` (the
 evaluation settings). ``<key>`` hashes the settings, so changing a RANSAC setting re-runs only this
 step. A pair with no prediction or a failed prediction counts as IR = 0, not registered.
 """
@@ -15,26 +16,24 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_json, atomic_write_text
+from .files import atomic_write_json, atomic_write_text
 from .loader import PreparedPairs
 from .metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_ratio, rmse_m, rotation_error_deg,
                       rotation_error_raw_deg, translation_error_m)
 from .pose import solve
 from .predict import load_prediction
-
-METRICS = ("ir", "fmr", "rr", "rre_deg", "rte_m")
-
+from .results_schema import COLUMNS, aggregate, failed_row, headline_mean
+from .console import progress_bar
 
 def eval_settings(protocol, solver: str, ransac_seeds: int) -> dict:
-    ev = protocol.section("evaluation")
+    """The settings an evaluation depends on (its folder key hashes them). The headline mean
+    (``aggregate``) is not among them: it only picks which mean the summary calls ``mean``."""
+    ev = protocol.evaluation
     return {
         "solver": solver, "ransac_seeds": int(ransac_seeds),
-        "inlier_threshold_m": float(ev.get("inlier_threshold_m", 0.05)),
-        "fmr_threshold": float(ev.get("fmr_threshold", 0.1)),
-        "rmse_threshold_m": float(ev.get("rmse_threshold_m", 0.1)),
-        "pnp_reprojection_px": float(ev.get("pnp_reprojection_px", 8.0)),
-        "pnp_max_iterations": int(ev.get("pnp_max_iterations", 50000)),
-        "pnp_confidence": float(ev.get("pnp_confidence", 0.99)),
+        "inlier_threshold_m": ev.inlier_threshold_m, "fmr_threshold": ev.fmr_threshold,
+        "rmse_threshold_m": ev.rmse_threshold_m, "pnp_reprojection_px": ev.pnp_reprojection_px,
+        "pnp_max_iterations": ev.pnp_max_iterations, "pnp_confidence": ev.pnp_confidence,
     }
 
 
@@ -46,14 +45,13 @@ def patch_metrics(corr, pair, target, protocol) -> dict:
         return {"pir": np.nan, "pmr": np.nan}
     from .patches import patch_ground_truth, point_nodes
 
-    inp = protocol.section("input")
+    inp = protocol.input
     nodes = corr.extras.get("pcd_nodes")
     if nodes is None:
-        nodes = point_nodes(pair.points, float(inp.get("node_base_voxel_m", 0.025)), int(inp.get("node_stages", 4)))[-1]
+        nodes = point_nodes(pair.points, inp.node_base_voxel_m, inp.node_stages)[-1]
     gt = patch_ground_truth(target.depth, pair.points, nodes, pair.intrinsics, target.cam_from_cloud,
-                            tuple(inp.get("patch_grid", (24, 32))), int(inp.get("patch_levels", 3)),
-                            int(inp.get("patch_pixel_stride", 2)), int(inp.get("patch_points", 128)),
-                            int(inp.get("patch_min_points", 5)))
+                            inp.patch_grid, inp.patch_levels, inp.patch_pixel_stride, inp.patch_points,
+                            inp.patch_min_points)
     pir = patch_inlier_ratio(corr.extras["patch_pairs"], np.stack([gt["img_node"], gt["pcd_node"]], 1))
     return {"pir": pir, "pmr": float(pir >= 0.1), "pmr_gt0": float(pir > 0), "pmr_03": float(pir >= 0.3),
             "pmr_05": float(pir >= 0.5)}
@@ -94,43 +92,9 @@ def evaluate_pair(corr, pair, target, s: dict, protocol=None) -> dict:
     return row
 
 
-def _patch_means(g) -> dict:
-    """PIR / PMR means, None when the matcher reported no patch pairs (NaN rows are pairs without them)."""
-    out = {}
-    for k in ("pir", "pmr"):
-        vals = g[k].dropna() if k in g else []
-        out[k] = float(vals.mean()) if len(vals) else None
-    return out
-
-
-def _aggregate(df) -> dict:
-    """Per-scene means, the mean over scenes and the mean over pairs (RRE/RTE over registered pairs)."""
-    per_scene = {}
-    for scene, g in df.groupby("scene", sort=True):
-        reg = g[g["rr"] > 0]
-        per_scene[scene] = {"pairs": int(len(g)), "ir": float(g["ir"].mean()), "fmr": float(g["fmr"].mean()),
-                            "rr": float(g["rr"].mean()), **_patch_means(g),
-                            "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
-                            "rre_raw_deg": float(reg["rre_raw_deg"].mean()) if len(reg) else None,
-                            "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
-    scenes = list(per_scene.values())
-    mean_scenes = {k: float(np.mean([s[k] for s in scenes])) for k in ("ir", "fmr", "rr")}
-    for k in ("rre_deg", "rre_raw_deg", "rte_m", "pir", "pmr"):
-        vals = [s[k] for s in scenes if s[k] is not None]
-        mean_scenes[k] = float(np.mean(vals)) if vals else None
-    reg = df[df["rr"] > 0]
-    mean_pairs = {"ir": float(df["ir"].mean()), "fmr": float(df["fmr"].mean()), "rr": float(df["rr"].mean()),
-                  **_patch_means(df),
-                  "rre_deg": float(reg["rre_deg"].mean()) if len(reg) else None,
-                  "rre_raw_deg": float(reg["rre_raw_deg"].mean()) if len(reg) else None,
-                  "rte_m": float(reg["rte_m"].mean()) if len(reg) else None}
-    return {"per_scene": per_scene, "mean_over_scenes": mean_scenes, "mean_over_pairs": mean_pairs}
-
-
 def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, show_progress: bool = True) -> Path:
     """Evaluate the cached predictions of a run folder. Returns the ``eval-<key>`` folder."""
     import pandas as pd
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     run = Path(run)
     info = json.loads((run / "run.json").read_text())
@@ -140,8 +104,7 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
     key = hashlib.sha256(json.dumps(s, sort_keys=True).encode()).hexdigest()[:10]
     out = run / f"eval-{solver}-{key}"
     rows = []
-    progress = Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), disable=not show_progress)
+    progress = progress_bar(show_progress)
     with progress:
         task = progress.add_task("evaluate", total=len(pairs))
         for k, meta in enumerate(pairs.rows):
@@ -161,16 +124,16 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
                 row |= {"status": "ok", **evaluate_pair(corr, pair, target, s, pairs.protocol),
                         "matcher_time_s": pinfo["time_s"], "peak_mem_mb": pinfo["peak_mem_mb"]}
             else:
-                row |= {"status": status, "n_corr": 0, "ir": 0.0, "fmr": 0.0, "pir": 0.0, "pmr": 0.0, "rr": 0.0,
-                        "rr_std": 0.0, "rr_by_seed": " ".join(["0"] * max(1, s["ransac_seeds"])),
-                        "rre_deg": np.nan, "rre_raw_deg": np.nan, "rte_m": np.nan, "rmse_m": np.nan, "pnp_failures": 0,
-                        "pnp_failure": "", "matcher_time_s": np.nan, "peak_mem_mb": np.nan}
+                row |= {"status": status, **failed_row(s["ransac_seeds"])}
             row["harness_time_s"] = time.perf_counter() - t0
             rows.append(row)
             progress.advance(task)
     if not rows:
         raise ValueError(f"{cfg['data']}: split {cfg['split']!r} has no pairs; nothing to evaluate")
     df = pd.DataFrame(rows)
+    schema = [c.name for c in COLUMNS]   # the schema's order, then anything evaluate_pair adds beyond it
+    df = df[[c for c in schema if c in df.columns] + [c for c in df.columns if c not in schema]]
+    headline = pairs.protocol.evaluation
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "results.csv", df.to_csv(index=False))
     summary = {
@@ -180,14 +143,16 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
         "matcher_time_s_median": float(df["matcher_time_s"].median()) if df["matcher_time_s"].notna().any() else None,
         "peak_mem_mb_max": float(df["peak_mem_mb"].max()) if df["peak_mem_mb"].notna().any() else None,
         "harness_time_s_median": float(df["harness_time_s"].median()),
-    } | (_aggregate(df) if len(df) else {})
-    if len(df):
-        # RR of each RANSAC repeat (mean over scenes), then its mean and spread across repeats
-        seeds = np.array([[int(x) for x in str(v).split()] for v in df["rr_by_seed"]], float)
-        per_seed = [float(np.mean([seeds[(df["scene"] == sc).to_numpy(), k].mean() for sc in df["scene"].unique()]))
-                    for k in range(seeds.shape[1])]
-        summary["rr_over_ransac_seeds"] = {"per_seed": per_seed, "mean": float(np.mean(per_seed)),
-                                           "std": float(np.std(per_seed))}
+        "aggregate": headline.aggregate,
+    } | aggregate(df)
+    summary["mean"] = summary[headline.summary_key]   # the card's headline mean (tables use it)
+    # RR of each RANSAC repeat (the headline mean), then its mean and spread across repeats
+    seeds = np.array([[int(x) for x in str(v).split()] for v in df["rr_by_seed"]], float)
+    pairs_by_scene = df.groupby("scene").size().to_dict()
+    per_seed = [headline_mean({sc: seeds[(df["scene"] == sc).to_numpy(), k].mean() for sc in pairs_by_scene},
+                              pairs_by_scene, headline.aggregate) for k in range(seeds.shape[1])]
+    summary["rr_over_ransac_seeds"] = {"per_seed": per_seed, "mean": float(np.mean(per_seed)),
+                                       "std": float(np.std(per_seed))}
     atomic_write_json(out / "summary.json", summary)
     atomic_write_json(out / "eval.json", s)
     return out

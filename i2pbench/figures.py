@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .geometry import project_points, transform_points
-from .io import depth_to_metres, read_color, read_depth_raw
+from .files import depth_to_metres, read_color, read_depth_raw
 from .types import Intrinsics
 
 

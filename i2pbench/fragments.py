@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .files import DEPTH_INVALID_VALUES
 from .geometry import backproject_depth, invert_rigid, transform_points, voxel_barycentres
 from .types import Intrinsics
 
@@ -77,7 +78,7 @@ def fuse_tsdf(
     k = o3d.core.Tensor(intrinsics.matrix)
     for raw, world_from_cam in zip(depths_raw, world_from_cams):
         d = raw.copy()
-        d[d == 65535] = 0
+        d[np.isin(d, DEPTH_INVALID_VALUES)] = 0   # open3d reads 0 as "no depth"
         image = o3d.t.geometry.Image(o3d.core.Tensor(d))
         # open3d wants the extrinsic cam_from_fragment
         extrinsic = o3d.core.Tensor(invert_rigid(frag_from_world @ world_from_cam))

@@ -84,6 +84,20 @@ def project_points(points_cam: np.ndarray, intrinsics: Intrinsics) -> tuple[np.n
     return np.stack([x, y], axis=1), in_front
 
 
+def unproject_pixels(cols: np.ndarray, rows: np.ndarray, z: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Camera-frame points of pixels at depths ``z`` (the inverse of :func:`project_points`).
+
+    Args:
+        cols, rows: (N,) pixel column (x) and row (y), integer or float.
+        z: (N,) depth in metres.
+
+    Returns:
+        (N, 3) float64 points (x, y, z) in metres.
+    """
+    return np.stack([(cols - intrinsics.cx) * z / intrinsics.fx, (rows - intrinsics.cy) * z / intrinsics.fy,
+                     np.asarray(z, np.float64)], 1)
+
+
 _KEY_OFFSET = 1 << 20  # voxel keys are shifted to be non-negative: +-2^20 voxels per axis
 _KEY_SPAN = 1 << 21
 

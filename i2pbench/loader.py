@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .io import depth_to_metres, read_color, read_depth_raw
+from .files import depth_to_metres, read_color, read_depth_raw
 from .manifest import read_pairs
 from .protocol import Protocol, load_protocol
 from .types import Intrinsics, Pair, Target
@@ -80,9 +80,9 @@ class PreparedPairs:
         self.split = split
         self.occlusion = float(occlusion)
         self.rows = [r for r in read_pairs(self.folder) if r["split"] == split]
-        inp = self.protocol.section("input")
-        self.max_points = int(inp.get("max_points_train" if split == "train" else "max_points_test", 0) or 0)
-        self.depth_to_matcher = bool(inp.get("depth_to_matcher", False)) if depth_to_matcher is None else depth_to_matcher
+        inp = self.protocol.input
+        self.max_points = inp.max_points_train if split == "train" else inp.max_points_test
+        self.depth_to_matcher = inp.depth_to_matcher if depth_to_matcher is None else depth_to_matcher
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -105,9 +105,8 @@ class PreparedPairs:
         h, w = row["image_size"]
         intr = Intrinsics.from_matrix(row["intrinsics"], w, h)
         image = read_color(self.folder / row["image_file"])
-        scale = float(self.protocol.dataset.get("depth_scale", 1000.0))
-        max_d = float(self.protocol.dataset.get("max_depth_m", 6.0))
-        depth = depth_to_metres(read_depth_raw(self.folder / row["depth_file"]), scale, max_d)
+        ds = self.protocol.dataset
+        depth = depth_to_metres(read_depth_raw(self.folder / row["depth_file"]), ds.depth_scale, ds.max_depth_m)
         pair = Pair(row["pair_id"], row["scene"], image, intr, self.points(row),
                     depth if self.depth_to_matcher else None, stable_seed("pair", row["pair_id"]))
         return pair, Target(np.asarray(row["cloud_to_image"], np.float64), depth, float(row["overlap"]))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import transform_points
+from .geometry import transform_points, unproject_pixels
 from .types import Intrinsics
 
 
@@ -33,7 +33,7 @@ def correspondence_residuals_m(
     inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
     z = np.zeros(len(col))
     z[inside] = depth_m[row[inside], col[inside]]
-    q = np.stack([(col - intrinsics.cx) * z / intrinsics.fx, (row - intrinsics.cy) * z / intrinsics.fy, z], 1)
+    q = unproject_pixels(col, row, z, intrinsics)
     p = transform_points(cam_from_cloud, np.asarray(points, np.float64).reshape(-1, 3))
     dist = np.linalg.norm(p - q, axis=1)
     dist[~inside | (z <= 0)] = np.inf

@@ -38,14 +38,17 @@ def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def cast_value(tp, value: Any, name: str = "value"):
+def cast_value(tp, value: Any, name: str = "value", prefix: str = "--param "):
     """``value`` (a string from the command line, or a JSON-parsed value) as type ``tp``.
+
+    ``prefix`` starts the error message (``--param`` for command-line values; a protocol card
+    passes its file and section so the message names where the value was written).
 
     Raises:
         ParamError: naming the parameter, the value and the expected type.
     """
     def bad(extra: str = "") -> ParamError:
-        return ParamError(f"--param {name}={value!r}: expected {_type_name(tp)}{extra}")
+        return ParamError(f"{prefix}{name}={value!r}: expected {_type_name(tp)}{extra}")
 
     origin = typing.get_origin(tp)
     if origin in (Union, types.UnionType):
@@ -54,7 +57,7 @@ def cast_value(tp, value: Any, name: str = "value"):
             return None
         for a in (a for a in args if a is not type(None)):
             try:
-                return cast_value(a, value, name)
+                return cast_value(a, value, name, prefix)
             except ParamError:
                 continue
         raise bad()
@@ -63,7 +66,7 @@ def cast_value(tp, value: Any, name: str = "value"):
         items = [v for v in value.split(",")] if isinstance(value, str) else value
         if not isinstance(items, (list, tuple)):
             raise bad()
-        out = [cast_value(args[0] if args else str, v.strip() if isinstance(v, str) else v, name) for v in items]
+        out = [cast_value(args[0] if args else str, v.strip() if isinstance(v, str) else v, name, prefix) for v in items]
         fixed = typing.get_args(tp)
         if origin is tuple and fixed and Ellipsis not in fixed and len(out) != len(fixed):
             raise bad(f" ({len(fixed)} values)")
@@ -117,7 +120,7 @@ def cast_value(tp, value: Any, name: str = "value"):
         return str(value)
     if tp is Any:
         return value
-    raise ParamError(f"--param {name}: cannot cast to declared type {tp!r}")
+    raise ParamError(f"{prefix}{name}: cannot cast to declared type {tp!r}")
 
 
 def field_types(cls) -> dict[str, Any]:

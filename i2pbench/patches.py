@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import transform_points
+from .geometry import project_points, transform_points, unproject_pixels
 from .subsample import subsample_levels
 from .types import Intrinsics
 
@@ -127,15 +127,15 @@ def patch_ground_truth(
     for b in range(n_nodes):
         member[pp.knn_indices[b][pp.knn_mask[b]]] = b
     cam = transform_points(cam_from_cloud, np.asarray(points, np.float64))
-    z = np.where(cam[:, 2] > 1e-9, cam[:, 2], 1.0)
-    cam_hw = np.stack([intrinsics.fy * cam[:, 1] / z + intrinsics.cy, intrinsics.fx * cam[:, 0] / z + intrinsics.cx], 1)
+    # (row, col); only points within radius_3d_m of a valid pixel's 3D point are compared, none behind the camera
+    cam_hw = project_points(cam, intrinsics)[0][:, ::-1]
     # the stride-sampled pixels of every patch at every level form one global grid
     rows, cols = np.meshgrid(np.arange(0, h, stride), np.arange(0, w, stride), indexing="ij")
     rows, cols = rows.ravel(), cols.ravel()
     zz = depth_m[rows, cols].astype(np.float64)
     ok = zz > 0
     rows, cols, zz = rows[ok], cols[ok], zz[ok]
-    pix_pts = np.stack([(cols - intrinsics.cx) * zz / intrinsics.fx, (rows - intrinsics.cy) * zz / intrinsics.fy, zz], 1)
+    pix_pts = unproject_pixels(cols, rows, zz, intrinsics)
     pix_hw = np.stack([rows, cols], 1).astype(np.float64)
     mem_idx = np.flatnonzero(member >= 0)
 

@@ -27,10 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_bytes, atomic_write_json, file_sha256
+from .files import atomic_write_bytes, atomic_write_json, file_sha256
 from .loader import PreparedPairs
 from .matcher import create_matcher
 from .types import Correspondences
+from .console import progress_bar
 
 PREDICTION_KEYS = ("pixels", "points", "scores")
 
@@ -142,7 +143,6 @@ def predict(
     Returns:
         the run folder.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     out = Path(out)
     params = dict(params or {})
@@ -179,8 +179,7 @@ def predict(
     pred_dir.mkdir(parents=True, exist_ok=True)
     i_shard, n_shard = shard
     mine = [k for k in range(len(pairs)) if k % n_shard == i_shard]
-    progress = Progress(TextColumn("{task.description:<22}"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), disable=not show_progress)
+    progress = progress_bar(show_progress)
     with progress:
         task = progress.add_task(f"predict {m.name}", total=len(mine))
         for k in mine:

@@ -2,8 +2,10 @@
 
 Cards live in ``protocols/`` in the repository and are installed as the ``i2pbench.protocols``
 package, so ``load_protocol("7scenes")`` works from any folder. A path to a ``.toml`` file is
-accepted too. Each card has a ``version``; :func:`section_hash` gives stable hashes of parts of a
-card so that changing, say, pair construction invalidates prepared data but not evaluation.
+accepted too. Each card is parsed once into typed sections (:mod:`i2pbench.protocol_spec`: unknown
+keys and wrong types are refused at load time); :func:`Protocol.section_hash` gives stable hashes
+of parts of a card so that changing, say, pair construction invalidates prepared data but not
+evaluation.
 """
 
 from __future__ import annotations
@@ -11,10 +13,13 @@ from __future__ import annotations
 import hashlib
 import json
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+from .protocol_spec import (CardError, DatasetSpec, EvaluationSpec, InputSpec, PairRule, SplitSpec, SyntheticSpec,
+                            parse_card)
 
 
 @dataclass(frozen=True)
@@ -24,32 +29,39 @@ class Protocol:
     Attributes:
         name: card name (file stem).
         version: card version string.
-        data: the whole TOML document as nested dicts.
+        data: the whole TOML document as nested dicts (hashed as written: see :meth:`section_hash`).
         source_text: the card's text as read (copied into every prepared folder).
+        dataset, split, synthetic, pairs, input, evaluation: the typed sections (``synthetic`` is
+            None unless the card renders the built-in benchmark).
+
+    Raises:
+        CardError: on construction, for an unknown key, a wrong type or an out-of-range value.
     """
 
     name: str
     version: str
     data: dict[str, Any]
     source_text: str
+    dataset: DatasetSpec = field(init=False, repr=False)
+    split: SplitSpec = field(init=False, repr=False)
+    synthetic: SyntheticSpec | None = field(init=False, repr=False)
+    pairs: PairRule = field(init=False, repr=False)
+    input: InputSpec = field(init=False, repr=False)
+    evaluation: EvaluationSpec = field(init=False, repr=False)
 
-    def section(self, key: str) -> dict[str, Any]:
-        return dict(self.data.get(key, {}))
+    def __post_init__(self):
+        for key, spec in parse_card(self.data, self.name).items():
+            object.__setattr__(self, key, spec)
 
     @property
-    def dataset(self) -> dict[str, Any]:
-        return self.section("dataset")
-
-    @property
-    def split(self) -> dict[str, Any]:
-        return self.section("split")
-
-    @property
-    def pairs(self) -> dict[str, Any]:
-        return self.section("pairs")
+    def description(self) -> str:
+        return str(self.data.get("description", ""))
 
     def section_hash(self, *keys: str) -> str:
-        """sha256 (first 16 hex digits) of the canonical JSON of the named sections."""
+        """sha256 (first 16 hex digits) of the canonical JSON of the named sections as written.
+
+        Hashes the card's values, not the typed defaults, so that prepared folders and runs keep
+        their hashes across releases that only add keys with defaults."""
         payload = json.dumps({k: self.data.get(k) for k in keys}, sort_keys=True, default=str)
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
@@ -65,20 +77,28 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
 
     Raises:
         FileNotFoundError: unknown name (the message lists the shipped cards).
-        ValueError: the card lacks ``name``/``version``.
+        CardError: the card is not valid TOML, lacks ``name``/``version``, or has an unknown key,
+            a wrong type or an out-of-range value (the message names the card, section and key).
     """
     path = Path(name_or_path)
     if path.suffix == ".toml" and path.exists():
-        text = path.read_text()
+        text, source = path.read_text(), str(path)
     else:
         res = resources.files("i2pbench.protocols").joinpath(f"{name_or_path}.toml")
         if not res.is_file():
             raise FileNotFoundError(
                 f"unknown protocol {str(name_or_path)!r}; shipped cards: {', '.join(available_protocols())}"
             )
-        text = res.read_text()
-    data = tomllib.loads(text)
+        text, source = res.read_text(), str(name_or_path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise CardError(f"protocol card {source}: not valid TOML ({exc})") from None
     for key in ("name", "version"):
         if key not in data:
-            raise ValueError(f"protocol card {name_or_path}: missing top-level '{key}'")
-    return Protocol(name=data["name"], version=str(data["version"]), data=data, source_text=text)
+            raise CardError(f"protocol card {source}: missing top-level '{key}'")
+    try:
+        return Protocol(name=data["name"], version=str(data["version"]), data=data, source_text=text)
+    except CardError as exc:
+        # name the file as well as the card name when it was loaded from a path
+        raise CardError(str(exc).replace(f"protocol card {data['name']}", f"protocol card {source}", 1)) from None

@@ -3,7 +3,8 @@
 Tables: per-scene IR/FMR/RR (Table 1 style), dataset summary PIR/IR/FMR/RR (Table 2), method
 comparison IR/FMR/RR/RRE/RTE (Table 3), IR under occlusion (Table 7) and efficiency RR / time per
 pair / model size / peak memory (Table 9). The best value of each column is bold; oracle rows are
-marked with a dagger and never bold; published numbers may be added as "(reported)" rows. Rows from
+marked with a dagger and never bold, rows whose matcher was given the query depth with a double
+dagger; published numbers may be added as "(reported)" rows. Rows from
 different protocol versions are refused.
 """
 
@@ -15,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_text
+from .files import atomic_write_text
 
-# published reference rows (mean over scenes, %), PROTOCOL.md and the TeaMatch paper
+# published reference rows (mean over scenes, %), PROTOCOL.md and the TeaMatch paper; shown only beside
+# entries whose headline is the mean over scenes
 REPORTED = {
     "7scenes": [("2D3D-MATR (reported)", {"ir": 50.1, "fmr": 92.1, "rr": 75.8}),
                 ("TeaMatch (reported)", {"ir": 54.6, "fmr": 92.9, "rr": 85.2, "pir": 86.9})],
@@ -44,6 +46,24 @@ class Entry:
     @property
     def oracle(self) -> bool:
         return bool(self.summary.get("oracle"))
+
+    @property
+    def query_depth(self) -> bool:
+        """The matcher was given the query depth (run.json; a run written before the field: False)."""
+        try:
+            return bool(json.loads((self.eval_dir.parent / "run.json").read_text()).get("query_depth"))
+        except (OSError, ValueError):
+            return False
+
+    @property
+    def aggregate(self) -> str:
+        """The card's headline mean (``evaluation.aggregate``; summaries before it: over scenes)."""
+        return self.summary.get("aggregate", "mean-over-scenes")
+
+    @property
+    def mean(self) -> dict:
+        """The headline means of the metrics (fractions; RRE degrees, RTE metres)."""
+        return self.summary.get("mean") or self.summary["mean_over_scenes"]
 
 
 def _method_label(s: dict) -> str:
@@ -91,7 +111,8 @@ def check_protocols(entries: list[Entry]) -> dict:
         raise ReportError("refusing to put rows from different protocols side by side: "
                           + ", ".join(f"{n} v{v}" for n, v in sorted(protos)))
     for what, value in (("card contents (input hash)", lambda e: e.summary["protocol"].get("input_hash")),
-                        ("splits", lambda e: e.summary.get("split")), ("data folders", _run_data)):
+                        ("splits", lambda e: e.summary.get("split")),
+                        ("headline means (evaluation.aggregate)", lambda e: e.aggregate), ("data folders", _run_data)):
         seen: dict = {}
         for e in entries:
             seen.setdefault(value(e), []).append(e)
@@ -138,7 +159,7 @@ def _tex_escape(text: str) -> str:
 
 
 def _row_name(e: Entry) -> str:
-    return _tex_escape(e.label) + (r" $\dagger$" if e.oracle else "")
+    return _tex_escape(e.label) + (r" $\dagger$" if e.oracle else "") + (r" $\ddagger$" if e.query_depth else "")
 
 
 def _pct(v):
@@ -154,10 +175,14 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     methods = list(dict.fromkeys(e.label for e in entries))
     base = {m: next((e for e in entries if e.label == m and e.occlusion == 0), None) for m in methods}
     base = {m: e for m, e in base.items() if e is not None}
-    dagger = r"$\dagger$: oracle (reads the ground truth)." if any(e.oracle for e in entries) else ""
+    dagger = " ".join(
+        ([r"$\dagger$: oracle (reads the ground truth)."] if any(e.oracle for e in entries) else [])
+        + ([r"$\ddagger$: given the query depth (masks image patches without depth, as the reference does)."]
+           if any(e.query_depth for e in entries) else []))
     written = []
     proto_txt = f"protocol {proto['name']} v{proto['version']}"
-    rep = REPORTED.get(proto["name"], []) if reported else []
+    # published rows are means over scenes: beside a mean-over-pairs headline they would mislead
+    rep = REPORTED.get(proto["name"], []) if reported and entries[0].aggregate == "mean-over-scenes" else []
 
     def save(name: str, text: str):
         path = out / name
@@ -173,12 +198,13 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
              r"\label{tab:per-scene}", r"\begin{tabular}{l" + "ccc" * len(base) + "}", r"\toprule",
              "Scene & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_row_name(e)}}}" for e in base.values())
              + r" \\", " & " + " & ".join(["IR & FMR & RR"] * len(base)) + r" \\", r"\midrule"]
-    for scene in scenes + ["Mean"]:
+    mean_row = "Mean" if entries[0].aggregate == "mean-over-scenes" else "Mean over pairs"
+    for scene in scenes + [mean_row]:
         cells = []
         for e in base.values():
-            v = e.summary["mean_over_scenes"] if scene == "Mean" else e.summary["per_scene"].get(scene)
+            v = e.mean if scene == mean_row else e.summary["per_scene"].get(scene)
             cells += [_fmt(_pct(v[k])) if v else "--" for k in ("ir", "fmr", "rr")]
-        if scene == "Mean":
+        if scene == mean_row:
             lines.append(r"\midrule")
         lines.append(_tex_escape(scene) + " & " + " & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"] + ([rf"\par\smallskip{{\footnotesize {dagger}}}"] if dagger else [])
@@ -186,12 +212,12 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     save("table1_per_scene.tex", "\n".join(lines) + "\n")
 
     def mos(e, k):
-        return e.summary["mean_over_scenes"].get(k)
+        return e.mean.get(k)
 
     # Table 2: PIR / IR / FMR / RR
     rows = [(_tex_escape(name), [vals.get(k) for k in ("pir", "ir", "fmr", "rr")], True) for name, vals in rep]
     rows += [(_row_name(e), [_pct(mos(e, k)) for k in ("pir", "ir", "fmr", "rr")], e.oracle) for e in base.values()]
-    save("table2_summary.tex", _table(f"Dataset summary (\\%, mean over scenes), {_tex_escape(proto_txt)}.",
+    save("table2_summary.tex", _table(f"Dataset summary (\\%, {entries[0].aggregate.replace('-', ' ')}), {_tex_escape(proto_txt)}.",
                                       "tab:summary", ["PIR", "IR", "FMR", "RR"], rows, ["max"] * 4, [1] * 4,
                                       dagger))
     # Table 3: comparison with pose errors
@@ -209,7 +235,7 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     for m in methods:
         by_level = {e.occlusion: e for e in entries if e.label == m}
         any_e = next(iter(by_level.values()))
-        rows.append((_row_name(any_e), [_pct(by_level[lv].summary["mean_over_scenes"]["ir"]) if lv in by_level else None
+        rows.append((_row_name(any_e), [_pct(by_level[lv].mean["ir"]) if lv in by_level else None
                                         for lv in levels], any_e.oracle))
     save("table7_occlusion.tex", _table(f"Inlier ratio (\\%) under occlusion, {_tex_escape(proto_txt)}.",
                                         "tab:occlusion", [f"{lv:g}" for lv in levels], rows, ["max"] * len(levels),

@@ -18,7 +18,7 @@ def _plt():
 
 
 def occlusion_curves(entries, out_png: Path) -> Path:
-    """IR and RR (mean over scenes) versus occlusion ratio, one line per method."""
+    """IR and RR (the headline mean, over scenes by default) versus occlusion ratio, one line per method."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     for label in dict.fromkeys(e.label for e in entries):
@@ -26,7 +26,7 @@ def occlusion_curves(entries, out_png: Path) -> Path:
         x = [e.occlusion for e in es]
         style = "--" if es[0].oracle else "-"
         for ax, key in zip(axes, ("ir", "rr")):
-            ax.plot(x, [100 * e.summary["mean_over_scenes"][key] for e in es], style, marker="o",
+            ax.plot(x, [100 * e.mean[key] for e in es], style, marker="o",
                     label=label + (" (oracle)" if es[0].oracle else ""))
     for ax, name in zip(axes, ("IR (%)", "RR (%)")):
         ax.set_xlabel("occlusion ratio")

@@ -44,7 +44,6 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
-import json
 import math
 import os
 import time
@@ -55,8 +54,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .io import atomic_write_bytes, atomic_write_json, load_torch_file
+from .files import atomic_write_bytes, atomic_write_json, load_torch_file
 from .loader import stable_seed
+from .console import progress_bar
 
 GROUP = "i2pbench.trainers"
 
@@ -231,8 +231,7 @@ class Trainer:
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
+    
         self._init_distributed()
         if self.s.threads:
             torch.set_num_threads(self.s.threads)
@@ -290,8 +289,7 @@ class Trainer:
                                              num_workers=self.s.workers,
                                              multiprocessing_context="spawn" if self.s.workers else None,
                                              persistent_workers=False, prefetch_factor=2 if self.s.workers else None)
-        progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                            TextColumn("{task.fields[info]}"), disable=not (self.show_progress and self.rank == 0))
+        progress = progress_bar((self.show_progress and self.rank == 0), info=True)
         summary = {"start_step": start, "end_step": end, "skipped_samples": 0, "skipped_updates": 0}
         fields = None
         t_start = t_last = time.perf_counter()
@@ -434,6 +432,3 @@ def read_log(path: str | Path) -> list[dict]:
     with open(path) as fh:
         return [{k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()} for r in csv.DictReader(fh)]
 
-
-def run_summary_json(out: Path) -> dict:
-    return json.loads((Path(out) / "run.json").read_text())

@@ -73,7 +73,7 @@ def main(argv=None):
         summary, eval_dir = eval_summary(step_dir / "occlusion-0.00")
         if summary is None:
             raise SystemExit(f"{step_dir}: no evaluation with one RANSAC order (run `i2pbench eval` first)")
-        m = summary["mean_over_scenes"]
+        m = summary.get("mean") or summary["mean_over_scenes"]
         five, _ = eval_summary(step_dir / "occlusion-0.00", 5)
         rr5 = (f"{100 * five['rr_over_ransac_seeds']['mean']:.1f} +- {100 * five['rr_over_ransac_seeds']['std']:.1f}"
                if five else "-")

@@ -159,9 +159,40 @@ def test_two_shards_merge_to_the_single_process_result(tiny_synthetic, tmp_path)
     outs = [p.communicate()[0] for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
     run = tmp_path / "sharded" / "occlusion-0.00"
-    res = subprocess.run(_cli("merge", "--run", str(run)), capture_output=True, text=True)
+    res = subprocess.run(_cli("evaluate", "--run", str(run)), capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
     merged = summary(next(run.glob("eval-*")))
     single = run_eval(data, "oracle", tmp_path / "single", outlier_ratio=0.5)
     assert merged["pairs"] == single["pairs"] and merged["status"] == single["status"]
     assert merged["mean_over_scenes"] == single["mean_over_scenes"]
+
+
+def test_the_cards_aggregate_picks_the_headline_mean(tiny_synthetic, tmp_path):
+    """evaluation.aggregate = "mean-over-pairs" makes summary["mean"] (what tables print) the mean
+    over pairs; a report refuses to put such a run beside a mean-over-scenes one."""
+    import shutil
+
+    from i2pbench.report import ReportError, write_report
+    from i2pbench.results_schema import headline_mean
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_synthetic[2].out, data)
+    card = data / "protocol.toml"
+    card.write_text(card.read_text().replace('aggregate = "mean-over-scenes"', 'aggregate = "mean-over-pairs"'))
+    s = run_eval(data, "oracle", tmp_path / "pairs", outlier_ratio=0.5)
+    assert s["aggregate"] == "mean-over-pairs" and s["mean"] == s["mean_over_pairs"]
+    d = run_eval(tiny_synthetic[2].out, "oracle", tmp_path / "scenes", outlier_ratio=0.5)
+    assert d["aggregate"] == "mean-over-scenes" and d["mean"] == d["mean_over_scenes"]
+    with pytest.raises(ReportError, match="aggregate"):
+        write_report([(tmp_path / "pairs", "a"), (tmp_path / "scenes", "b")], tmp_path / "report", figures=False)
+    # two scenes of 1 and 3 pairs: scenes weigh alike, pairs weigh alike
+    assert headline_mean({"a": 1.0, "b": 0.0}, {"a": 1, "b": 3}, "mean-over-scenes") == 0.5
+    assert headline_mean({"a": 1.0, "b": 0.0}, {"a": 1, "b": 3}, "mean-over-pairs") == 0.25
+
+
+def test_a_failed_pair_gets_every_schema_column():
+    from i2pbench.results_schema import COLUMNS, failed_row
+
+    row = failed_row(3)
+    assert set(row) == {c.name for c in COLUMNS} - {"pair_id", "scene", "overlap", "status"}
+    assert row["ir"] == 0.0 and row["rr"] == 0.0 and row["rr_by_seed"] == "0 0 0"

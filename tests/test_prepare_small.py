@@ -113,7 +113,7 @@ def test_rgbdv2_layouts_give_the_same_pairs(tmp_path, format_fixture):
     """The 3DMatch-release and the original UW layout of the same frames prepare to the same pairs."""
     import shutil
 
-    from i2pbench.io import read_pose
+    from i2pbench.files import read_pose
 
     src = format_fixture / "redkitchen" / "seq-01"
     release = tmp_path / "release" / "rgbd-scenes-v2-scene_11" / "seq-01"
@@ -274,17 +274,38 @@ def test_overlaps_are_kept_as_they_finish(tmp_path, format_fixture, monkeypatch)
     card = card_with("7scenes", fragment_frames=2)
     real, calls = prep._overlap_task, []
 
-    def dies_on_the_third(args):
-        calls.append(args[0])
+    def dies_on_the_third(job):
+        calls.append(job.depth_file)
         if len(calls) == 3:
             raise KeyboardInterrupt("killed")
-        return real(args)
+        return real(job)
 
     monkeypatch.setattr(prep, "_overlap_task", dies_on_the_third)
     with pytest.raises(KeyboardInterrupt):
         prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
     assert len(list((tmp_path / "out" / "cache" / "overlaps").iterdir())) == 2
     calls.clear()
-    monkeypatch.setattr(prep, "_overlap_task", lambda args: calls.append(args[0]) or real(args))
+    monkeypatch.setattr(prep, "_overlap_task", lambda job: calls.append(job.depth_file) or real(job))
     res = prepare(tmp_path / "raw", tmp_path / "out", card, workers=1, show_progress=False)
     assert len(calls) == 5 - 2 and res.pairs
+
+
+def test_same_sequence_only_false_pairs_fragments_across_sequences(tmp_path, format_fixture):
+    """7-Scenes' sequences of one scene share a world frame: with same_sequence_only = false an
+    image also pairs with the other sequences' fragments of its split (ids name that sequence);
+    the default (true, the reference) keeps pairs inside a sequence."""
+    for seq in ("seq-01", "seq-02"):   # both train under the official table
+        fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / seq, range(4))
+    same = prepare(tmp_path / "raw", tmp_path / "same", card_with("7scenes", fragment_frames=2), workers=1,
+                   show_progress=False).pairs
+    cross = prepare(tmp_path / "raw", tmp_path / "cross", card_with("7scenes", fragment_frames=2, same_sequence_only=False),
+                    workers=1, show_progress=False).pairs
+    assert same and all(r["cloud_file"].split("/")[2] == r["sequence"] for r in same)
+    across = [r for r in cross if r["cloud_file"].split("/")[2] != r["sequence"]]
+    assert across and {r["pair_id"] for r in same} < {r["pair_id"] for r in cross}
+    r = next(r for r in across if r["sequence"] == "seq-01")
+    assert r["pair_id"] == f"redkitchen-seq-01-i{r['image_frame']:06d}-seq-02-c{r['cloud_frame']:06d}"
+    # the same frames in both sequences: the cross pair's geometry is the in-sequence pair's
+    twin = next(s for s in same if s["sequence"] == "seq-01" and s["image_frame"] == r["image_frame"]
+                and s["cloud_frame"] == r["cloud_frame"])
+    assert np.allclose(r["cloud_to_image"], twin["cloud_to_image"]) and r["overlap"] == twin["overlap"]

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from i2pbench.protocol import available_protocols, load_protocol
+from i2pbench.protocol_spec import CardError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -16,17 +17,17 @@ def test_shipped_cards_load():
     for name in names:
         card = load_protocol(name)
         assert card.name == name and card.version
-        assert card.pairs["fragment_frames"] == 25 and card.pairs["voxel_size_m"] == 0.025
-        assert card.pairs["overlap_radius_m"] == 0.0375
-    assert load_protocol("7scenes").pairs["overlap_threshold"] == 0.5
-    assert load_protocol("rgbdv2").pairs["overlap_threshold"] == 0.3
+        assert card.pairs.fragment_frames == 25 and card.pairs.voxel_size_m == 0.025
+        assert card.pairs.overlap_radius_m == 0.0375
+    assert load_protocol("7scenes").pairs.overlap_threshold == 0.5
+    assert load_protocol("rgbdv2").pairs.overlap_threshold == 0.3
 
 
 def test_official_split_table_matches_protocol_md():
     split = load_protocol("7scenes").split
-    assert split["test"]["redkitchen"] == [3, 4, 6, 12, 14]
-    assert split["train"]["office"] == [1, 3, 4, 5, 8, 10]
-    assert sum(len(v) for v in split["train"].values()) == 28
+    assert split.test["redkitchen"] == [3, 4, 6, 12, 14]
+    assert split.train["office"] == [1, 3, 4, 5, 8, 10]
+    assert sum(len(v) for v in split.train.values()) == 28
 
 
 def test_unknown_card_lists_the_known_ones():
@@ -47,3 +48,68 @@ def test_cards_are_found_when_installed_outside_the_repo(tmp_path):
                          capture_output=True, text=True).stdout.splitlines()
     assert out[0].startswith(str(target))
     assert "7scenes-mini" in out[1].split(",")
+
+
+def _card(tmp_path, edit, base="7scenes-mini"):
+    """A shipped card's text with ``edit(text)`` applied, written to a file and loaded."""
+    text = edit(load_protocol(base).source_text)
+    path = tmp_path / "card.toml"
+    path.write_text(text)
+    return load_protocol(path)
+
+
+def test_every_key_of_every_shipped_card_is_read_by_a_typed_section():
+    """Defaults live in the specs: a shipped card restates them, and the parser agrees on every value."""
+    import tomllib
+
+    for name in available_protocols():
+        card = load_protocol(name)
+        data = tomllib.loads(card.source_text)
+        for key, value in data["pairs"].items():
+            assert getattr(card.pairs, key) == (tuple(value) if isinstance(value, list) else value), (name, key)
+        for key, value in data["evaluation"].items():
+            assert getattr(card.evaluation, key) == value, (name, key)
+        assert card.dataset.intrinsics.intrinsics.width == 640
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace("overlap_threshold = 0.5", "overlap_treshold = 0.5"), r"\[pairs\] has no key 'overlap_treshold'; did you mean 'overlap_threshold'"),
+    (lambda t: t + "\n[evalutaion]\naggregate = 'x'\n", r"has no key 'evalutaion'; did you mean 'evaluation'"),
+    (lambda t: t.replace("fragment_frames = 25", 'fragment_frames = "25 frames"'), r"\[pairs\] fragment_frames='25 frames': expected int"),
+    (lambda t: t.replace('fusion = "backproject"', 'fusion = "tsdff"'), r"fusion = 'tsdff': expected one of 'backproject', 'tsdf'"),
+    (lambda t: t.replace('rule = "official"', 'rule = "share"'), r"rule = 'share': expected one of 'official'"),
+    (lambda t: t.replace('aggregate = "mean-over-scenes"', 'aggregate = "median"'), r"aggregate = 'median'"),
+    (lambda t: t.replace("image_size = [480, 640]", "image_size = [240, 320]"), r"image_size = \[240, 320\] disagrees"),
+    (lambda t: t.replace("max_depth_m = 6.0", "max_depth_m = -1.0"), r"max_depth_m = -1.0: expected a number > 0"),
+    (lambda t: t.replace('image_frame = "first"', 'image_frame = "middle"'), r"image_frame = 'middle'"),
+    (lambda t: t.replace("sequence = 1\n", ""), r"frame_ranges\[0\].*sequence"),
+])
+def test_a_bad_card_is_refused_naming_the_file_section_and_key(tmp_path, edit, message):
+    with pytest.raises(CardError, match=message) as info:
+        _card(tmp_path, edit)
+    assert str(tmp_path / "card.toml") in str(info.value)
+
+
+def test_keys_a_split_rule_does_not_read_are_refused(tmp_path):
+    with pytest.raises(CardError, match="test_share is not read under rule = 'official'"):
+        _card(tmp_path, lambda t: t.replace('val_rule = "last-train-sequence"', 'val_rule = "none"\ntest_share = 0.3'))
+    # rgbd's placeholder lists are empty under rule = "share"; filled, they would do nothing: refused
+    with pytest.raises(CardError, match="train is not read under rule = 'share'"):
+        _card(tmp_path, lambda t: t.replace("seed = 0\n", 'seed = 0\ntrain = ["kitchen"]\n'), base="rgbd")
+    with pytest.raises(CardError, match="seed is not read under rule = 'lists'"):
+        _card(tmp_path, lambda t: t.replace('rule = "share"', 'rule = "lists"'), base="rgbd")
+    # the card's own instructions for the other rule give a valid card
+    lists = _card(tmp_path, lambda t: t.replace('rule = "share"\ntest_share = 0.25\nval_share = 0.0\nseed = 0\n', "")
+                  .replace("# rule = \"lists\"\n# train", "rule = \"lists\"\ntrain").replace("# val = []\n# test", "val = []\ntest"),
+                  base="rgbd")
+    assert lists.split.rule == "lists" and list(lists.split.test) == ["office/run-2"]
+
+
+def test_card_sections_are_typed_and_frozen():
+    card = load_protocol("7scenes-mini")
+    assert card.split.frame_range("redkitchen", 1).split_of(400) == "test"
+    assert card.split.frame_range("redkitchen", 1).split_of(399) == "train"
+    assert card.split.frame_range("redkitchen", 2) is None
+    assert card.input.patch_grid == (24, 32) and card.evaluation.summary_key == "mean_over_scenes"
+    with pytest.raises(AttributeError):
+        card.pairs.overlap_threshold = 0.3

@@ -47,7 +47,7 @@ def run_as_written(cmd: str, cwd) -> subprocess.CompletedProcess:
 def test_register_your_own_image_and_cloud(real_mini, tmp_path):
     import open3d as o3d
 
-    from i2pbench.io import format_matrix
+    from i2pbench.files import format_matrix
 
     out = real_mini.out
     row = next(r for r in real_mini.pairs if r["pair_id"] == "redkitchen-seq-01-i000400-c000425")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
-from i2pbench.io import read_depth_raw, read_pose
+from i2pbench.files import read_depth_raw, read_pose
 from i2pbench.manifest import read_pairs
 
 TINY = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
@@ -51,7 +51,7 @@ def test_render_is_deterministic_and_resumable(tiny, tmp_path):
 def test_depth_and_poses_are_consistent(tiny):
     """Frame 10's depth moved into frame 20 by the poses agrees with frame 20's depth (Kinect noise only)."""
     from i2pbench.geometry import backproject_depth, invert_rigid, project_points, transform_points
-    from i2pbench.io import depth_to_metres
+    from i2pbench.files import depth_to_metres
     from i2pbench.types import Intrinsics
 
     root, _, _ = tiny
@@ -121,4 +121,4 @@ def test_training_card_loads_with_its_options():
     card = load_protocol("synthetic-train")
     cfg = SyntheticConfig.from_protocol(card)
     assert cfg.detail == 1.0 and cfg.test_scenes == 2 and cfg.scenes == 16 and cfg.seed == 1
-    assert card.pairs["train_query_stride"] == 5
+    assert card.pairs.train_query_stride == 5

@@ -305,7 +305,7 @@ class _Payload:
 def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
     """A checkpoint whose pickle names arbitrary callables is refused by every loader, before any
     of its code runs (eval --checkpoint, train --init, train --resume, ship)."""
-    from i2pbench.io import UntrustedFileError, load_torch_file
+    from i2pbench.files import UntrustedFileError, load_torch_file
     from i2pbench_matchers.matr.teacher import ship_checkpoint
 
     marker = tmp_path / "pwned"

@@ -19,13 +19,13 @@ class DatasetLayoutError(Exception):
 
 
 def discover(raw_root: str | Path, protocol: Protocol) -> tuple[list[SequenceRef], list[dict]]:
-    """Find the sequences of ``raw_root`` in the format named by ``protocol.dataset['format']``.
+    """Find the sequences of ``raw_root`` in the format named by ``protocol.dataset.format``.
 
     Returns:
         sequences: the sequences with split assignments.
         notes: dicts describing sequences found on disk but left out (no split), for the summary.
     """
-    fmt = protocol.dataset.get("format")
+    fmt = protocol.dataset.format
     adapters: dict[str, Callable] = {}
     from . import rgbd, rgbdv2, sevenscenes
 

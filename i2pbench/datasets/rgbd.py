@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..protocol import Protocol
+from ..protocol_spec import SplitSpec
 from ..types import SequenceRef
 from . import DatasetLayoutError
 from .sevenscenes import find_intrinsics, list_frames
@@ -38,23 +39,18 @@ def _is_sequence(d: Path) -> bool:
     return d.is_dir() and any(d.glob("frame-*.depth.png"))
 
 
-def _assign_splits(names: list[str], split_cfg: dict) -> dict[str, str | None]:
-    """``scene/sequence`` -> split (or None) under the card's rule."""
-    rule = split_cfg.get("rule", "lists")
-    if rule == "share":
-        test_share, val_share = float(split_cfg.get("test_share", 0.2)), float(split_cfg.get("val_share", 0.0))
-        if not (0 <= test_share <= 1 and 0 <= val_share <= 1 and test_share + val_share <= 1):
-            raise ValueError(f"[split] test_share {test_share} / val_share {val_share}: each in [0, 1], sum <= 1")
+def _assign_splits(names: list[str], split_cfg: SplitSpec) -> dict[str, str | None]:
+    """``scene/sequence`` -> split (or None) under the card's rule (``lists`` or ``share``; the
+    card parser has checked the rule, the shares and the list types)."""
+    if split_cfg.rule == "share":
         order = sorted(names)
-        np.random.default_rng(int(split_cfg.get("seed", 0))).shuffle(order)
-        n_test, n_val = round(test_share * len(order)), round(val_share * len(order))
+        np.random.default_rng(split_cfg.seed).shuffle(order)
+        n_test, n_val = round(split_cfg.test_share * len(order)), round(split_cfg.val_share * len(order))
         return {name: "test" if i < n_test else "val" if i < n_test + n_val else "train"
                 for i, name in enumerate(order)}
-    if rule != "lists":
-        raise ValueError(f"[split] rule = {rule!r}: the rgbd card knows 'lists' and 'share'")
     out: dict[str, str | None] = {name: None for name in names}
     for split in ("train", "val", "test"):
-        for entry in split_cfg.get(split, []):
+        for entry in getattr(split_cfg, split):
             hits = [n for n in names if n == entry or n.split("/")[0] == entry]
             if not hits:
                 raise ValueError(f"[split] {split} names {entry!r}, which is no scene or scene/sequence on disk "
@@ -67,7 +63,7 @@ def _assign_splits(names: list[str], split_cfg: dict) -> dict[str, str | None]:
 
 
 def discover(root: Path, protocol: Protocol) -> tuple[list[SequenceRef], list[dict]]:
-    wanted = set(protocol.dataset.get("scenes") or [])
+    wanted = set(protocol.dataset.scenes)
     scene_dirs = [d for d in sorted(root.iterdir()) if d.is_dir() and any(_is_sequence(c) for c in d.iterdir())
                   and (not wanted or d.name in wanted)]
     if not scene_dirs:

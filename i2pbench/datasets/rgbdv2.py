@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import FrameError, check_rigid, parse_matrix_text
+from ..files import FrameError, check_rigid, parse_matrix_text
 from ..protocol import Protocol
+from ..protocol_spec import SplitSpec
 from ..types import FrameRef, SequenceRef
 from . import DatasetLayoutError
 from .sevenscenes import find_intrinsics, list_frames
@@ -53,9 +54,9 @@ def quaternion_pose(values: np.ndarray, source: str) -> np.ndarray:
     return check_rigid(pose, source)
 
 
-def _split_of_scene(number: int, split_cfg: dict) -> str | None:
+def _split_of_scene(number: int, split_cfg: SplitSpec) -> str | None:
     for split in ("train", "val", "test"):
-        if number in split_cfg.get(split, []):
+        if number in getattr(split_cfg, split):
             return split
     return None
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from ..io import read_intrinsics_file
+from ..files import read_intrinsics_file
 from ..protocol import Protocol
 from ..types import FrameRef, Intrinsics, SequenceRef
 from . import DatasetLayoutError
-from .splits import find_frame_range, frame_range_split, read_split_file, sequence_split
+from .splits import read_split_file, sequence_split
 
 _SEQ_DIR = re.compile(r"^seq-(\d+)$")
 _FRAME = re.compile(r"^frame-(\d+)\.(color\.png|color\.jpg|depth\.png|pose\.txt)$")
@@ -24,11 +24,7 @@ LAYOUT_HINT = "<root>/<scene>/seq-XX/frame-XXXXXX.color.png (or .color.jpg), .de
 
 
 def default_intrinsics(protocol: Protocol) -> Intrinsics:
-    cfg = protocol.dataset.get("intrinsics", {})
-    return Intrinsics(
-        float(cfg.get("fx", 585.0)), float(cfg.get("fy", 585.0)), float(cfg.get("cx", 320.0)),
-        float(cfg.get("cy", 240.0)), int(cfg.get("width", 640)), int(cfg.get("height", 480)),
-    )
+    return protocol.dataset.intrinsics.intrinsics
 
 
 def find_intrinsics(candidates: list[Path], protocol: Protocol) -> Intrinsics:
@@ -67,12 +63,12 @@ def _scene_dirs(root: Path) -> list[Path]:
 
 def discover(root: Path, protocol: Protocol) -> tuple[list[SequenceRef], list[dict]]:
     split_cfg = protocol.split
-    wanted = set(protocol.dataset.get("scenes") or [])
+    wanted = set(protocol.dataset.scenes)
     scenes = [d for d in _scene_dirs(root) if not wanted or d.name in wanted]
     if not scenes:
         names = f" (protocol scenes: {', '.join(sorted(wanted))})" if wanted else ""
         raise DatasetLayoutError(f"no 7-Scenes scene folder found under {root}{names}; expected {LAYOUT_HINT}")
-    val_rule = split_cfg.get("val_rule", "none")
+    val_rule = split_cfg.val_rule
     sequences: list[SequenceRef] = []
     notes: list[dict] = []
     for scene_dir in scenes:
@@ -83,8 +79,8 @@ def discover(root: Path, protocol: Protocol) -> tuple[list[SequenceRef], list[di
             test = read_split_file(test_file) if test_file.is_file() else []
             split_source = "split files"
         else:
-            train = list(split_cfg.get("train", {}).get(scene, []))
-            test = list(split_cfg.get("test", {}).get(scene, []))
+            train = list(dict(split_cfg.train).get(scene, []))
+            test = list(dict(split_cfg.test).get(scene, []))
             split_source = "protocol table"
         intr = find_intrinsics([scene_dir / "camera-intrinsics.txt", root / "camera-intrinsics.txt"], protocol)
         seen: dict[int, Path] = {}
@@ -102,9 +98,9 @@ def discover(root: Path, protocol: Protocol) -> tuple[list[SequenceRef], list[di
                 continue
             seq_intr = find_intrinsics([seq_dir / "camera-intrinsics.txt"], protocol) if (
                 seq_dir / "camera-intrinsics.txt").is_file() else intr
-            rng = find_frame_range(split_cfg, scene, number)
+            rng = split_cfg.frame_range(scene, number)
             if rng is not None:
-                split_of = {f.index: frame_range_split(f.index, rng) for f in frames}
+                split_of = {f.index: rng.split_of(f.index) for f in frames}
             else:
                 s = sequence_split(number, train, test, val_rule)
                 if s is None:

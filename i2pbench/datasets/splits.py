@@ -1,4 +1,5 @@
-"""Split assignment rules shared by the adapters (sequence tables, split files, frame ranges)."""
+"""Split assignment rules shared by the adapters (sequence tables, split files); frame-range
+overrides are :class:`i2pbench.protocol_spec.FrameRange`."""
 
 from __future__ import annotations
 
@@ -38,21 +39,4 @@ def sequence_split(
         if val_rule not in ("last-train-sequence", "none"):
             raise ValueError(f"unknown val_rule {val_rule!r}")
         return "train"
-    return None
-
-
-def frame_range_split(frame_index: int, rng: dict) -> str | None:
-    """Split of a frame under a ``[[split.frame_ranges]]`` entry (inclusive ranges)."""
-    for split in ("train", "val", "test"):
-        if split in rng:
-            lo, hi = rng[split]
-            if lo <= frame_index <= hi:
-                return split
-    return None
-
-
-def find_frame_range(split_cfg: dict, scene: str, seq_number: int) -> dict | None:
-    for rng in split_cfg.get("frame_ranges", []):
-        if rng.get("scene") == scene and int(rng.get("sequence", -1)) == seq_number:
-            return rng
     return None

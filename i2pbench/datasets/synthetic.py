@@ -31,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, format_matrix
+from ..files import atomic_write_bytes, atomic_write_json, atomic_write_text, format_matrix
+from ..protocol_spec import CameraSpec, SyntheticSpec
 from ..types import Intrinsics
 
 TEXTURES = ("checker", "stripes", "bricks", "wood", "dots", "noise", "blocks")
@@ -39,37 +40,35 @@ TEXTURES = ("checker", "stripes", "bricks", "wood", "dots", "noise", "blocks")
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """What to render. Defaults come from ``protocols/synthetic.toml``."""
+    """What to render: a card's ``[synthetic]`` and camera, with command-line overrides
+    (:meth:`from_protocol`). Defaults are the card spec's (:class:`~i2pbench.protocol_spec.SyntheticSpec`,
+    :class:`~i2pbench.protocol_spec.CameraSpec`)."""
 
-    scenes: int = 3
-    sequences_per_scene: int = 3
-    frames_per_sequence: int = 100
-    seed: int = 0
-    misregistration: bool = False
-    detail: float = 0.0          # amplitude of the fine albedo detail on every surface (0 = none)
-    test_scenes: int = 0         # the last N rooms are test only (rooms never seen in training)
-    width: int = 640
-    height: int = 480
-    fx: float = 585.0
-    fy: float = 585.0
-    cx: float = 320.0
-    cy: float = 240.0
+    scenes: int = SyntheticSpec.scenes
+    sequences_per_scene: int = SyntheticSpec.sequences_per_scene
+    frames_per_sequence: int = SyntheticSpec.frames_per_sequence
+    seed: int = SyntheticSpec.seed
+    misregistration: bool = SyntheticSpec.misregistration
+    detail: float = SyntheticSpec.detail            # amplitude of the fine albedo detail (0 = none)
+    test_scenes: int = SyntheticSpec.test_scenes    # the last N rooms are test only (never seen in training)
+    width: int = CameraSpec.width
+    height: int = CameraSpec.height
+    fx: float = CameraSpec.fx
+    fy: float = CameraSpec.fy
+    cx: float = CameraSpec.cx
+    cy: float = CameraSpec.cy
 
     @classmethod
     def from_protocol(cls, protocol, scenes=None, seed=None, frames=None, sequences=None, misregistration=None):
-        cfg = protocol.section("synthetic")
-        intr = protocol.dataset.get("intrinsics", {})
-        pick = lambda v, k, d: v if v is not None else cfg.get(k, d)  # noqa: E731
+        cfg = protocol.synthetic or SyntheticSpec()   # a card without [synthetic]: the spec's defaults
+        cam = protocol.dataset.intrinsics
+        pick = lambda v, default: v if v is not None else default  # noqa: E731
         return cls(
-            scenes=int(pick(scenes, "scenes", 3)),
-            sequences_per_scene=int(pick(sequences, "sequences_per_scene", 3)),
-            frames_per_sequence=int(pick(frames, "frames_per_sequence", 100)),
-            seed=int(pick(seed, "seed", 0)),
-            misregistration=bool(pick(misregistration, "misregistration", False)),
-            detail=float(cfg.get("detail", 0.0)), test_scenes=int(cfg.get("test_scenes", 0)),
-            width=int(intr.get("width", 640)), height=int(intr.get("height", 480)),
-            fx=float(intr.get("fx", 585.0)), fy=float(intr.get("fy", 585.0)),
-            cx=float(intr.get("cx", 320.0)), cy=float(intr.get("cy", 240.0)),
+            scenes=int(pick(scenes, cfg.scenes)), sequences_per_scene=int(pick(sequences, cfg.sequences_per_scene)),
+            frames_per_sequence=int(pick(frames, cfg.frames_per_sequence)), seed=int(pick(seed, cfg.seed)),
+            misregistration=bool(pick(misregistration, cfg.misregistration)),
+            detail=cfg.detail, test_scenes=cfg.test_scenes,
+            width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
         )
 
     def __post_init__(self):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from i2pbench.io import load_torch_file
+from i2pbench.files import load_torch_file
 from i2pbench.loader import random_subset
 from i2pbench.matcher import Matcher
 from i2pbench.types import Correspondences, Pair

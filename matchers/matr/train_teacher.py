@@ -22,7 +22,7 @@ from .pyramid import calibrate_neighbor_limits
 from .inputs import build_input, photometric_jitter
 from .losses import LossConfig, teacher_loss
 from .model import MATR, preset
-from .teacher import CHECKPOINT_FORMAT, TeacherMatcher
+from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, load_checkpoint
 
 # per-preset optimisation defaults; the paper's are PROTOCOL.md section 7. The CPU preset sees
 # a few dozen pairs per epoch, so it decays more gently per epoch. Higher rates (3e-4, 1e-3)
@@ -94,12 +94,14 @@ class TeacherTask:
         return cfg
 
     def _init_checkpoint(self):
-        from .teacher import load_checkpoint
-
-        teacher, ckpt = load_checkpoint(self.init, self.preset_name)
-        if teacher.cfg != self.cfg:
-            raise ValueError(f"{self.init}: its configuration differs from preset {self.preset_name!r} with these params")
-        return teacher, ckpt
+        """The ``init`` weights and checkpoint dict, read once (prepare_state and initialize both need them)."""
+        if getattr(self, "_init_loaded", None) is None:
+            teacher, ckpt = load_checkpoint(self.init, self.preset_name)
+            if teacher.cfg != self.cfg:
+                raise ValueError(f"{self.init}: its configuration differs from preset {self.preset_name!r} "
+                                 "with these params")
+            self._init_loaded = (teacher, ckpt)
+        return self._init_loaded
 
     def initialize(self, model) -> None:
         """Called once for a fresh run (not on resume): load the ``init`` weights."""

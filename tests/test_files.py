@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from i2pbench.io import FrameError, depth_to_metres, read_color, read_depth_raw, read_pose
+from i2pbench.files import FrameError, depth_to_metres, read_color, read_depth_raw, read_pose
 
 
 def test_pose_with_tabs_and_crlf(format_fixture):

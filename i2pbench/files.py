@@ -122,11 +122,9 @@ def depth_to_metres(raw: np.ndarray, depth_scale: float = 1000.0, max_depth_m: f
         (H, W) float32 depth in metres, 0 where invalid (0, 65535 or > max_depth_m).
     """
     z = raw.astype(np.float32) / np.float32(depth_scale)
-    invalid = (raw == 0) | (raw == 65535) | (z > max_depth_m)
+    invalid = np.isin(raw, DEPTH_INVALID_VALUES) | (z > max_depth_m)
     z[invalid] = 0.0
     return z
-
-
 
 
 def parse_matrix_text(text: str) -> np.ndarray:
