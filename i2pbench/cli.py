@@ -525,14 +525,21 @@ def report_cmd(
     out: Path = typer.Option(Path("reports/latest"), help="folder for the .tex tables and .png figures"),
     reported: bool = typer.Option(False, help="add the published reference rows (7scenes / rgbdv2 protocols only)"),
     figures: bool = typer.Option(True, help="also draw the figures"),
+    delta_against: Optional[str] = typer.Option(None, help="label of the baseline: table_delta.tex gives every other "
+                                                "method's IR / RR difference with bootstrap 95 % intervals"),
+    boot: int = typer.Option(2000, help="bootstrap replicates of the delta table"),
 ):
-    """LaTeX tables (Tables 1, 2, 3, 7, 9 layouts) and figures from evaluated runs."""
+    """LaTeX tables (Tables 1, 2, 3, 7, 9 layouts) and figures from evaluated runs. Folders given
+    the same LABEL are runs of one method (seeds): cells show mean +- std over them."""
+    from .compare import CompareError
     from .report import ReportError, write_report
 
+    if boot < 100:
+        _fail("--boot must be >= 100")
     parsed = [(path, label or None) for path, label in map(_split_label, results)]
     try:
-        written = write_report(parsed, out, reported=reported, figures=figures)
-    except ReportError as exc:
+        written = write_report(parsed, out, reported=reported, figures=figures, delta_against=delta_against, boot=boot)
+    except (ReportError, CompareError) as exc:
         console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
         raise typer.Exit(2) from None
     for p in written:

@@ -122,16 +122,34 @@ def check_protocols(entries: list[Entry]) -> dict:
     return entries[0].summary["protocol"]
 
 
+def _centre(v):
+    """The value a cell is ranked by: the mean of a (mean, std) cell."""
+    return v[0] if isinstance(v, tuple) else v
+
+
 def _fmt(v, digits=1) -> str:
+    """A cell: a number, "mean +- std" in LaTeX for a (mean, std) pair (several seeds), or -- when missing."""
+    if isinstance(v, tuple):
+        return f"{_fmt(v[0], digits)} $\\pm$ {_fmt(v[1], digits)}"
     return "--" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.{digits}f}"
+
+
+def seed_cell(values: list):
+    """One table cell from the runs (training seeds) of one method: the value itself for one run,
+    (mean, std over runs) for several (population std, as ``compare``'s ``seed_std``); None
+    when any run lacks the value."""
+    if not values or any(v is None or (isinstance(v, float) and np.isnan(v)) for v in values):
+        return None
+    return float(values[0]) if len(values) == 1 else (float(np.mean(values)), float(np.std(values)))
 
 
 def _table(caption: str, label: str, header: list[str], rows: list[tuple[str, list, bool]],
            better: list[str], digits: list[int], note: str = "") -> str:
-    """Booktabs table; ``better`` per column: 'max', 'min' or '' (no bold)."""
+    """Booktabs table; ``better`` per column: 'max', 'min' or '' (no bold). Cells are numbers or
+    (mean, std) pairs, ranked by the mean."""
     best = []
     for c, rule in enumerate(better):
-        vals = [r[1][c] for r in rows if not r[2] and r[1][c] is not None and not np.isnan(r[1][c])]
+        vals = [_centre(r[1][c]) for r in rows if not r[2] and r[1][c] is not None and not np.isnan(_centre(r[1][c]))]
         best.append((max(vals) if rule == "max" else min(vals)) if vals and rule else None)
     lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{{caption}}}", rf"\label{{{label}}}",
              r"\begin{tabular}{l" + "c" * len(header) + "}", r"\toprule",
@@ -140,7 +158,8 @@ def _table(caption: str, label: str, header: list[str], rows: list[tuple[str, li
         cells = []
         for c, v in enumerate(vals):
             text = _fmt(v, digits[c])
-            if best[c] is not None and v is not None and not excluded and round(v, digits[c]) == round(best[c], digits[c]):
+            if best[c] is not None and v is not None and not excluded and \
+                    round(_centre(v), digits[c]) == round(best[c], digits[c]):
                 text = rf"\textbf{{{text}}}"
             cells.append(text)
         lines.append(name + " & " + " & ".join(cells) + r" \\")
@@ -167,18 +186,30 @@ def _pct(v):
 
 
 def write_report(results: list[tuple[Path, str | None]], out: str | Path, reported: bool = False,
-                 figures: bool = True) -> list[Path]:
-    """Write the tables (and figures) for the given result folders. Returns the written paths."""
+                 figures: bool = True, delta_against: str | None = None, boot: int = 2000) -> list[Path]:
+    """Write the tables (and figures) for the given result folders. Returns the written paths.
+
+    Folders given the same label are runs of one method (training seeds, for example): every
+    cell is then their mean $\\pm$ std. ``delta_against`` names the label every other method is
+    compared with (:func:`i2pbench.compare.compare`: paired differences over pairs with bootstrap
+    95 % intervals, seeds resampled too) in ``table_delta.tex``.
+    """
     out = Path(out)
     entries = [e for path, label in results for e in find_entries(path, label)]
     proto = check_protocols(entries)
     methods = list(dict.fromkeys(e.label for e in entries))
-    base = {m: next((e for e in entries if e.label == m and e.occlusion == 0), None) for m in methods}
-    base = {m: e for m, e in base.items() if e is not None}
+    runs: dict[tuple[str, float], list[Entry]] = {}
+    for e in entries:
+        runs.setdefault((e.label, e.occlusion), []).append(e)
+    base = {m: runs[(m, 0.0)] for m in methods if (m, 0.0) in runs}   # method -> its runs at occlusion 0
+    if delta_against is not None and delta_against not in methods:
+        raise ReportError(f"--delta-against {delta_against!r}: no results with that label (labels: {', '.join(methods)})")
     dagger = " ".join(
         ([r"$\dagger$: oracle (reads the ground truth)."] if any(e.oracle for e in entries) else [])
         + ([r"$\ddagger$: given the query depth (masks image patches without depth, as the reference does)."]
-           if any(e.query_depth for e in entries) else []))
+           if any(e.query_depth for e in entries) else [])
+        + ([r"$\pm$: mean and standard deviation over runs with the same label (seeds)."]
+           if any(len(v) > 1 for v in runs.values()) else []))
     written = []
     proto_txt = f"protocol {proto['name']} v{proto['version']}"
     # published rows are means over scenes: beside a mean-over-pairs headline they would mislead
@@ -189,21 +220,28 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
         atomic_write_text(path, text)
         written.append(path)
 
+    def cell(es: list[Entry], get, scale: float = 100.0):
+        v = seed_cell([get(e) for e in es])
+        if v is None:
+            return None
+        return tuple(scale * x for x in v) if isinstance(v, tuple) else scale * v
+
+    def mos(es, k, scale=100.0):
+        return cell(es, lambda e: e.mean.get(k), scale)
+
     # Table 1: per scene IR / FMR / RR
-    scenes = sorted({s for e in base.values() for s in e.summary.get("per_scene", {})})
-    header, rows = [], []
-    for m, e in base.items():
-        header += [f"{_tex_escape(m)} IR", "FMR", "RR"]
+    scenes = sorted({s for es in base.values() for e in es for s in e.summary.get("per_scene", {})})
     lines = [r"\begin{table}[t]", r"\centering", rf"\caption{{Per-scene results (\%), {_tex_escape(proto_txt)}.}}",
              r"\label{tab:per-scene}", r"\begin{tabular}{l" + "ccc" * len(base) + "}", r"\toprule",
-             "Scene & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_row_name(e)}}}" for e in base.values())
+             "Scene & " + " & ".join(rf"\multicolumn{{3}}{{c}}{{{_row_name(es[0])}}}" for es in base.values())
              + r" \\", " & " + " & ".join(["IR & FMR & RR"] * len(base)) + r" \\", r"\midrule"]
     mean_row = "Mean" if entries[0].aggregate == "mean-over-scenes" else "Mean over pairs"
     for scene in scenes + [mean_row]:
         cells = []
-        for e in base.values():
-            v = e.mean if scene == mean_row else e.summary["per_scene"].get(scene)
-            cells += [_fmt(_pct(v[k])) if v else "--" for k in ("ir", "fmr", "rr")]
+        for es in base.values():
+            pick = (lambda e, k: e.mean.get(k)) if scene == mean_row else (
+                lambda e, k: (e.summary["per_scene"].get(scene) or {}).get(k))
+            cells += [_fmt(cell(es, lambda e: pick(e, k))) for k in ("ir", "fmr", "rr")]
         if scene == mean_row:
             lines.append(r"\midrule")
         lines.append(_tex_escape(scene) + " & " + " & ".join(cells) + r" \\")
@@ -211,20 +249,17 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     lines.append(r"\end{table}")
     save("table1_per_scene.tex", "\n".join(lines) + "\n")
 
-    def mos(e, k):
-        return e.mean.get(k)
-
     # Table 2: PIR / IR / FMR / RR
     rows = [(_tex_escape(name), [vals.get(k) for k in ("pir", "ir", "fmr", "rr")], True) for name, vals in rep]
-    rows += [(_row_name(e), [_pct(mos(e, k)) for k in ("pir", "ir", "fmr", "rr")], e.oracle) for e in base.values()]
+    rows += [(_row_name(es[0]), [mos(es, k) for k in ("pir", "ir", "fmr", "rr")], es[0].oracle) for es in base.values()]
     save("table2_summary.tex", _table(f"Dataset summary (\\%, {entries[0].aggregate.replace('-', ' ')}), {_tex_escape(proto_txt)}.",
                                       "tab:summary", ["PIR", "IR", "FMR", "RR"], rows, ["max"] * 4, [1] * 4,
                                       dagger))
     # Table 3: comparison with pose errors
     rows = [(_tex_escape(name), [vals.get(k) for k in ("ir", "fmr", "rr")] + [None, None], True) for name, vals in rep]
-    rows += [(_row_name(e), [_pct(mos(e, "ir")), _pct(mos(e, "fmr")), _pct(mos(e, "rr")), mos(e, "rre_deg"),
-                             None if mos(e, "rte_m") is None else 100 * mos(e, "rte_m")], e.oracle)
-             for e in base.values()]
+    rows += [(_row_name(es[0]), [mos(es, "ir"), mos(es, "fmr"), mos(es, "rr"), mos(es, "rre_deg", 1.0),
+                                 mos(es, "rte_m")], es[0].oracle)
+             for es in base.values()]
     save("table3_comparison.tex", _table(f"Method comparison, {_tex_escape(proto_txt)}. RRE in degrees and RTE in cm "
                                          "over registered pairs.", "tab:comparison",
                                          ["IR (\\%)", "FMR (\\%)", "RR (\\%)", "RRE", "RTE"], rows,
@@ -233,34 +268,64 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     levels = sorted({e.occlusion for e in entries})
     rows = []
     for m in methods:
-        by_level = {e.occlusion: e for e in entries if e.label == m}
-        any_e = next(iter(by_level.values()))
-        rows.append((_row_name(any_e), [_pct(by_level[lv].mean["ir"]) if lv in by_level else None
-                                        for lv in levels], any_e.oracle))
+        first = next(e for e in entries if e.label == m)
+        rows.append((_row_name(first), [mos(runs[(m, lv)], "ir") if (m, lv) in runs else None for lv in levels],
+                     first.oracle))
     save("table7_occlusion.tex", _table(f"Inlier ratio (\\%) under occlusion, {_tex_escape(proto_txt)}.",
                                         "tab:occlusion", [f"{lv:g}" for lv in levels], rows, ["max"] * len(levels),
                                         [1] * len(levels), dagger))
     # Table 9: efficiency
     rows = []
-    for e in base.values():
-        ckpt = e.summary["matcher"].get("checkpoint")
+    for es in base.values():
+        ckpt = es[0].summary["matcher"].get("checkpoint")
         size = Path(ckpt).stat().st_size / 2**20 if ckpt and Path(ckpt).is_file() else None
-        t = e.summary.get("matcher_time_s_median")
-        rows.append((_row_name(e), [_pct(mos(e, "rr")), None if t is None else 1000 * t, size,
-                                    e.summary.get("peak_mem_mb_max")], e.oracle))
+        rows.append((_row_name(es[0]), [mos(es, "rr"), cell(es, lambda e: e.summary.get("matcher_time_s_median"), 1000.0),
+                                        size, cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0)], es[0].oracle))
     save("table9_efficiency.tex", _table(f"Efficiency, {_tex_escape(proto_txt)}: RR (\\%), median matcher time per "
                                          "pair (ms), model size (MB), peak memory (MB; CUDA peak on GPU, traced "
                                          "Python/numpy heap on CPU).", "tab:efficiency",
                                          ["RR", "Time", "Size", "Memory"], rows, ["max", "min", "min", "min"],
                                          [1, 1, 1, 1], dagger))
+    if delta_against is not None:
+        save("table_delta.tex", delta_table(runs, methods, levels, delta_against, proto_txt, boot))
     if figures:
         from .report_figures import correspondence_view, error_cdfs, occlusion_curves
 
         written.append(occlusion_curves(entries, out / "occlusion.png"))
-        written.append(error_cdfs(list(base.values()), out / "rre_rte_cdf.png"))
-        for e in base.values():
-            written.append(correspondence_view(e, out / f"correspondences_{_slug(e.label)}.png"))
+        written.append(error_cdfs([es[0] for es in base.values()], out / "rre_rte_cdf.png"))
+        for es in base.values():
+            written.append(correspondence_view(es[0], out / f"correspondences_{_slug(es[0].label)}.png"))
     return written
+
+
+def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], levels: list[float],
+                baseline: str, proto_txt: str, boot: int = 2000) -> str:
+    """Each method minus ``baseline`` (IR and RR, points, mean over pairs) at every occlusion level
+    both have, with the paired bootstrap 95 % interval; an interval that excludes 0 is bold."""
+    from .compare import compare
+
+    lines = [r"\begin{table}[t]", r"\centering",
+             rf"\caption{{Difference to {_tex_escape(baseline)} (points, mean over pairs) with 95\% bootstrap "
+             rf"intervals over pairs and seeds, {_tex_escape(proto_txt)}; bold: the interval excludes 0.}}",
+             r"\label{tab:delta}", r"\begin{tabular}{ll" + "c" * len(levels) + "}", r"\toprule",
+             "Method & Metric & " + " & ".join(f"occl. {lv:g}" for lv in levels) + r" \\", r"\midrule"]
+    for m in (m for m in methods if m != baseline):
+        res = {lv: compare([e.eval_dir for e in runs[(baseline, lv)]], [e.eval_dir for e in runs[(m, lv)]], boot=boot,
+                           labels=(baseline, m))
+               for lv in levels if (baseline, lv) in runs and (m, lv) in runs}
+        for metric in ("ir", "rr"):
+            cells = []
+            for lv in levels:
+                d = res.get(lv, {}).get("metrics", {}).get(metric)
+                if d is None:
+                    cells.append("--")
+                    continue
+                lo, hi = (100 * x for x in d["ci95"])
+                text = f"{100 * d['delta']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
+                cells.append(rf"\textbf{{{text}}}" if lo > 0 or hi < 0 else text)
+            lines.append(f"{_tex_escape(m)} & {metric.upper()} & " + " & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
 
 
 def _slug(text: str) -> str:

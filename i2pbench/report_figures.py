@@ -18,16 +18,20 @@ def _plt():
 
 
 def occlusion_curves(entries, out_png: Path) -> Path:
-    """IR and RR (the headline mean, over scenes by default) versus occlusion ratio, one line per method."""
+    """IR and RR (the headline mean, over scenes by default) versus occlusion ratio, one line per
+    method; runs with the same label (seeds) are averaged, with their standard deviation as bars."""
+    import numpy as np
+
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     for label in dict.fromkeys(e.label for e in entries):
-        es = sorted((e for e in entries if e.label == label), key=lambda e: e.occlusion)
-        x = [e.occlusion for e in es]
+        es = [e for e in entries if e.label == label]
+        x = sorted({e.occlusion for e in es})
         style = "--" if es[0].oracle else "-"
         for ax, key in zip(axes, ("ir", "rr")):
-            ax.plot(x, [100 * e.mean[key] for e in es], style, marker="o",
-                    label=label + (" (oracle)" if es[0].oracle else ""))
+            vals = [[100 * e.mean[key] for e in es if e.occlusion == lv] for lv in x]
+            ax.errorbar(x, [np.mean(v) for v in vals], yerr=[np.std(v) for v in vals] if max(map(len, vals)) > 1
+                        else None, fmt=style, marker="o", capsize=3, label=label + (" (oracle)" if es[0].oracle else ""))
     for ax, name in zip(axes, ("IR (%)", "RR (%)")):
         ax.set_xlabel("occlusion ratio")
         ax.set_ylabel(name)

@@ -129,3 +129,14 @@ def test_add_your_own_matcher_passes_the_conformance_checks(tmp_path):
     namespace: dict = {}
     exec(compile(code[0], "README.md", "exec"), namespace)
     check_matcher(namespace["RandomPixels"], {}, tmp_path)
+
+
+def test_protocol_cards(tmp_path):
+    """The section's commands run as written; --check fails (exit 2) on a typo, naming the key."""
+    for cmd in commands(section("Protocol cards")):
+        run_as_written(cmd, REPO)
+    bad = tmp_path / "bad.toml"
+    bad.write_text((REPO / "protocols" / "rgbd.toml").read_text().replace("max_depth_m", "max_depht_m"))
+    res = subprocess.run([sys.executable, "-m", "i2pbench.cli", "protocols", "--check", str(bad)],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "did you mean 'max_depth_m'" in res.stdout

@@ -138,3 +138,35 @@ def test_compare_recovers_a_known_difference_and_finds_none_between_equals(tiny_
     out = CliRunner().invoke(app, ["compare", "--a", str(tmp_path / "exact"), "--b", str(tmp_path / "half"),
                                    "--boot", "200", "--out", str(tmp_path / "cmp.json")])
     assert out.exit_code == 0 and "IR" in out.output and (tmp_path / "cmp.json").is_file()
+
+
+def test_seed_runs_give_mean_and_std_and_the_delta_table_recovers_a_known_difference(tiny_synthetic, tmp_path):
+    """Two oracle 'methods' (30 % and 50 % outliers), two seeds each under one label: the tables
+    print mean +- std, and table_delta.tex finds B - A = -20 IR points with an interval excluding 0;
+    against itself the interval contains 0."""
+    import re
+
+    data = tiny_synthetic[2].out
+    results = []
+    for label, ratio in (("A", 0.3), ("B", 0.5)):
+        for seed in (0, 1):
+            run = predict(data, "oracle", tmp_path / f"{label}{seed}", params={"outlier_ratio": ratio, "seed": seed},
+                          show_progress=False)
+            evaluate(run, show_progress=False)
+            results.append((tmp_path / f"{label}{seed}", label))
+    written = write_report(results, tmp_path / "report", figures=False, delta_against="A", boot=500)
+    t2 = (tmp_path / "report" / "table2_summary.tex").read_text()
+    assert r"$\pm$" in t2 and "mean and standard deviation over runs" in t2
+    delta = (tmp_path / "report" / "table_delta.tex").read_text()
+    assert tmp_path / "report" / "table_delta.tex" in written
+    ir = re.search(r"B & IR & \\textbf\{([-+\d.]+) \[([-+\d.]+), ([-+\d.]+)\]\}", delta)
+    assert ir, delta
+    d, lo, hi = map(float, ir.groups())
+    assert abs(d + 20.0) < 1.0 and hi < 0
+    same = write_report(results[:2] + [(p, "A again") for p, _ in results[:2]], tmp_path / "same", figures=False,
+                        delta_against="A", boot=500)
+    text = next(p for p in same if p.name == "table_delta.tex").read_text()
+    m = re.search(r"A again & IR & ([-+\d.]+) \[([-+\d.]+), ([-+\d.]+)\]", text)
+    assert m and float(m.group(2)) <= 0 <= float(m.group(3))
+    with pytest.raises(ReportError, match="delta-against 'C'"):
+        write_report(results, tmp_path / "bad", figures=False, delta_against="C")
