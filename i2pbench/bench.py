@@ -31,7 +31,7 @@ def bench_prepare(raw: Path, protocol: str, repeats: int, workers: int, fusion: 
                       f"(checks {t['check_frames_s']:.1f} s, fusion {t['fuse_s']:.1f} s, overlaps {t['overlap_s']:.1f} s)")
     med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
     frames = res.summary["frames"]["found"]
-    console.print(f"[bold]prepare {protocol} ({fusion or card.pairs.get('fusion')}), {frames} frames, "
+    console.print(f"[bold]prepare {protocol} ({card.pairs.fusion}), {frames} frames, "
                   f"{workers} workers: median {med['total_s']:.2f} s = {frames / med['total_s']:.1f} frames/s[/] "
                   f"({res.summary['pairs']['total']} pairs, {res.summary['fragments']['written']} fragments)")
     return med

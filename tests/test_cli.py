@@ -85,3 +85,15 @@ def test_outputs_that_cannot_be_written_are_clear_errors(tmp_path, format_fixtur
     assert res.exception is None or isinstance(res.exception, SystemExit)
     res = runner.invoke(app, ["train", "teacher", "--data", str(tmp_path / "nodata"), "--out", str(tmp_path / "afile")])
     assert res.exit_code == 2 and isinstance(res.exception, SystemExit)
+
+
+def test_bench_prepare_and_synthetic_print_their_figures(tmp_path, format_fixture):
+    """The benchmark commands run end to end on tiny inputs (a card override included) and print rates."""
+    fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(4))
+    res = runner.invoke(app, ["bench", "prepare", "--raw", str(tmp_path / "raw"), "--protocol", "7scenes",
+                              "--repeats", "1", "--workers", "1", "--fusion", "tsdf"])
+    assert res.exit_code == 0, res.output
+    assert "prepare 7scenes (tsdf), 4 frames" in res.output and "frames/s" in res.output
+    res = runner.invoke(app, ["bench", "synthetic", "--frames", "2", "--repeats", "1", "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert "median" in res.output and "frames/s" in res.output
