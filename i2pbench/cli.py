@@ -571,13 +571,15 @@ def train_cmd(
     time_budget: float = typer.Option(0.0, help="minutes of wall clock for this invocation, then checkpoint and stop "
                                       "(continue with --resume); 0 = no limit"),
     snapshot_every: int = typer.Option(0, help="also export OUT/snapshots/model-stepNNNNNN.pt every N steps (0 = none)"),
+    warmup_steps: int = typer.Option(0, help="linear learning-rate warm-up over the first N steps (0 = none, the "
+                                     "reference; a resumed run keeps its own)"),
 ):
     """Train a matcher; under `torchrun` the same command runs DistributedDataParallel."""
     from .training import Trainer, TrainSettings, trainer_task
 
     for opt_name, value in (("--max-steps", max_steps), ("--epochs", epochs), ("--batch", batch),
                             ("--checkpoint-every", checkpoint_every), ("--val-every", val_every),
-                            ("--snapshot-every", snapshot_every)):
+                            ("--snapshot-every", snapshot_every), ("--warmup-steps", warmup_steps)):
         if value < 0:
             _fail(f"{opt_name} must be >= 0, got {value}")
     try:
@@ -600,7 +602,7 @@ def train_cmd(
     if not (time_budget >= 0 and time_budget < float("inf")):
         _fail(f"--time-budget must be a number of minutes >= 0, got {time_budget}")
     s |= {"workers": workers, "threads": threads, "precision": precision, "time_budget_s": 60.0 * time_budget,
-          "snapshot_every": snapshot_every}
+          "snapshot_every": snapshot_every, "warmup_steps": warmup_steps}
     try:
         summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
     except (OSError, ValueError) as exc:  # FileExistsError: a run without --resume

@@ -87,12 +87,26 @@ class TrainSettings:
     precision: str = "fp32"             # fp32 (reference) or bf16 (autocast forward, float32 weights)
     time_budget_s: float = 0.0          # stop (checkpoint + export) after this wall time; 0 = none
     snapshot_every: int = 0             # also export snapshots/model-stepNNNNNN.pt every N steps; 0 = none
+    warmup_steps: int = 0               # linear learning-rate warm-up over the first N steps; 0 = none (reference)
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         if self.time_budget_s < 0 or not math.isfinite(self.time_budget_s):
             raise ValueError(f"time budget must be a finite number >= 0, got {self.time_budget_s}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warm-up steps must be >= 0, got {self.warmup_steps}")
+
+
+def warmup_factor(step: int, warmup_steps: int) -> float:
+    """Learning-rate factor of update ``step`` (0-based): (step + 1) / N over the first N updates, then 1.
+
+    Why an option: from the reference initialisation, Adam at the full rate collapses every pixel
+    and point feature onto one direction per modality within ~10 updates, and the fine recall sits at
+    chance for ~200 steps (reports/teacher_cpu.md); lower rates collapse less, so ramping the rate
+    up is the first remedy the curves point to. The per-epoch decay applies on top, unchanged.
+    """
+    return 1.0 if warmup_steps <= 0 or step >= warmup_steps else (step + 1) / warmup_steps
 
 
 PRECISIONS = ("fp32", "bf16")
@@ -322,15 +336,21 @@ class Trainer:
                     for k, v in terms.items():
                         terms_sum[k] = terms_sum.get(k, 0.0) + float(v.detach())
                 grads_ok = all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
+                factor = warmup_factor(step, self.s.warmup_steps)
                 if grads_ok:
+                    scheduled = [g["lr"] for g in opt.param_groups]   # the decay schedule's rates
+                    for g in opt.param_groups:
+                        g["lr"] *= factor
                     opt.step()
+                    for g, lr in zip(opt.param_groups, scheduled):
+                        g["lr"] = lr
                 else:
                     summary["skipped_updates"] += 1
                 keys = sorted(terms_sum)
                 vec = self._all_mean(torch.tensor([terms_sum[k] / per_rank for k in keys] + [float(bad)],
                                                   dtype=torch.float64))
                 summary["skipped_samples"] += int(round(float(vec[-1]) * self.world))
-                row = {"step": step + 1, "epoch": epoch, "lr": opt.param_groups[0]["lr"]}
+                row = {"step": step + 1, "epoch": epoch, "lr": opt.param_groups[0]["lr"] * factor}
                 row |= {k: float(v) for k, v in zip(keys, vec[:-1])}
                 row |= {"bad_samples": int(round(float(vec[-1]) * self.world)), "update_skipped": int(not grads_ok),
                         "time_s": round(time.perf_counter() - t_last, 4)}

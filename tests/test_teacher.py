@@ -350,3 +350,23 @@ def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
         load_checkpoint(truncated, "cpu")
     with pytest.raises(ValueError, match="is a directory"):
         load_checkpoint(tmp_path, "cpu")
+
+
+def test_warmup_ramps_the_learning_rate_and_is_kept_on_resume(tiny_synthetic, tmp_path):
+    from i2pbench.training import read_log, warmup_factor
+
+    assert [warmup_factor(s, 4) for s in range(6)] == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    assert warmup_factor(0, 0) == 1.0
+    data = tiny_synthetic[0] / "out"
+    one = _train(data, tmp_path / "w", "--max-steps", "2", "--warmup-steps", "4")
+    assert one.returncode == 0, one.stdout + one.stderr
+    two = _train(data, tmp_path / "w", "--max-steps", "3", "--resume")      # the run keeps its warm-up
+    assert two.returncode == 0, two.stdout + two.stderr
+    rows = read_log(tmp_path / "w" / "train_log.csv")
+    s = torch.load(tmp_path / "w" / "checkpoint.pt", weights_only=False)["settings"]
+    assert s["warmup_steps"] == 4
+    # the per-epoch decay still applies on top of the ramp
+    want = [s["lr"] * s["lr_decay"] ** r["epoch"] * f for r, f in zip(rows, (0.25, 0.5, 0.75))]
+    assert np.allclose([r["lr"] for r in rows], want)
+    bad = _train(data, tmp_path / "neg", "--max-steps", "1", "--warmup-steps", "-3")
+    assert bad.returncode == 2 and "--warmup-steps" in bad.stdout
