@@ -121,4 +121,4 @@ def test_training_card_loads_with_its_options():
     card = load_protocol("synthetic-train")
     cfg = SyntheticConfig.from_protocol(card)
     assert cfg.detail == 1.0 and cfg.test_scenes == 2 and cfg.scenes == 16 and cfg.seed == 1
-    assert card.pairs.train_query_stride == 5
+    assert card.pairs.train_query_stride == 3 and cfg.frames_per_sequence == 75
