@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .console import progress_bar
 from .files import atomic_write_json, atomic_write_text
 from .loader import PreparedPairs
 from .metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_ratio, rmse_m, rotation_error_deg,
@@ -23,7 +24,7 @@ from .metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_rat
 from .pose import solve
 from .predict import load_prediction
 from .results_schema import COLUMNS, aggregate, failed_row, headline_mean
-from .console import progress_bar
+
 
 def eval_settings(protocol, solver: str, ransac_seeds: int) -> dict:
     """The settings an evaluation depends on (its folder key hashes them). The headline mean

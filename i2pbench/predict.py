@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .console import progress_bar
 from .files import atomic_write_bytes, atomic_write_json, file_sha256
 from .loader import PreparedPairs
 from .matcher import create_matcher
 from .types import Correspondences
-from .console import progress_bar
 
 PREDICTION_KEYS = ("pixels", "points", "scores")
 

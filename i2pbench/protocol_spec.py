@@ -137,6 +137,9 @@ class SplitSpec:
 
     def validate(self, where: str, dataset_format: str, given: set[str]) -> None:
         rules = SPLIT_RULES.get(dataset_format, {})
+        if "rule" not in given and self.rule not in rules:
+            raise CardError(f"{where} needs a rule for format {dataset_format!r}: one of "
+                            f"{', '.join(map(repr, rules))}")
         _choice(where, "rule", self.rule, tuple(rules))
         reads = set(rules[self.rule]) | {"rule"}
         for key in sorted(given - reads):

@@ -252,9 +252,9 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     # Table 2: PIR / IR / FMR / RR
     rows = [(_tex_escape(name), [vals.get(k) for k in ("pir", "ir", "fmr", "rr")], True) for name, vals in rep]
     rows += [(_row_name(es[0]), [mos(es, k) for k in ("pir", "ir", "fmr", "rr")], es[0].oracle) for es in base.values()]
-    save("table2_summary.tex", _table(f"Dataset summary (\\%, {entries[0].aggregate.replace('-', ' ')}), {_tex_escape(proto_txt)}.",
-                                      "tab:summary", ["PIR", "IR", "FMR", "RR"], rows, ["max"] * 4, [1] * 4,
-                                      dagger))
+    headline = entries[0].aggregate.replace("-", " ")
+    save("table2_summary.tex", _table(f"Dataset summary (\\%, {headline}), {_tex_escape(proto_txt)}.", "tab:summary",
+                                      ["PIR", "IR", "FMR", "RR"], rows, ["max"] * 4, [1] * 4, dagger))
     # Table 3: comparison with pose errors
     rows = [(_tex_escape(name), [vals.get(k) for k in ("ir", "fmr", "rr")] + [None, None], True) for name, vals in rep]
     rows += [(_row_name(es[0]), [mos(es, "ir"), mos(es, "fmr"), mos(es, "rr"), mos(es, "rre_deg", 1.0),

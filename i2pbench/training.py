@@ -54,9 +54,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .console import progress_bar
 from .files import atomic_write_bytes, atomic_write_json, load_torch_file
 from .loader import stable_seed
-from .console import progress_bar
 
 GROUP = "i2pbench.trainers"
 
