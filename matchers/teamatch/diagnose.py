@@ -58,7 +58,7 @@ def diagnose(checkpoint: str, data: str, samples: int, params: dict, threads: in
             row[key[5:]] = float(out[key])
         for term in TERMS:
             if term in out:
-                row[term[6:]] = float(out[term])
+                row[term[6:]] = float(out[term].detach())
                 grads = torch.autograd.grad(out[term], teacher_params, retain_graph=True, allow_unused=True)
                 row[f"grad_{term[6:]}"] = float(torch.sqrt(sum((g ** 2).sum() for g in grads if g is not None)))
         rows.append(row)
