@@ -3,7 +3,8 @@
     python scripts/scaling_table.py --run runs/teacher-cpu-mini-q5 --evals runs/scaling/mini-q5 [--by-frame 400,500,600]
 
 ``--run``: the training folder (``train_log.csv``: the CPU time of the steps, i.e. the sum of the
-logged step times, which include waiting for samples; validation is not counted).
+logged step times, which include waiting for samples; validation is not counted, and a step
+logged at over 10x the median, a paused process, counts as the median).
 ``--evals``: a folder holding one ``step-NNNNNN/occlusion-0.00`` eval run per snapshot (made by
 ``i2pbench eval --checkpoint RUN/snapshots/model-stepNNNNNN.pt --out EVALS/step-NNNNNN``).
 RR is the reference's single PnP-RANSAC run; "RR, 5 RANSAC orders" the mean +- std over 5 shuffled
@@ -24,12 +25,19 @@ from pathlib import Path
 
 
 def step_hours(train_log: Path) -> dict[int, float]:
-    """Cumulative step time (hours) at each logged step."""
-    out, total = {}, 0.0
+    """Cumulative step time (hours) at each logged step.
+
+    A step logged at more than 10x the run's median step time is one during which the process was
+    stopped (SIGSTOP while tests ran beside it, a suspended machine) or waited on a checkpoint
+    chunk boundary: it counts as the median, so the column is compute time, not wall time."""
     with open(train_log) as fh:
-        for row in csv.DictReader(fh):
-            total += float(row["time_s"])
-            out[int(row["step"])] = total / 3600.0
+        rows = [(int(r["step"]), float(r["time_s"])) for r in csv.DictReader(fh)]
+    times = sorted(t for _, t in rows)
+    median = times[len(times) // 2] if times else 0.0
+    out, total = {}, 0.0
+    for step, t in rows:
+        total += t if t <= 10 * median else median
+        out[step] = total / 3600.0
     return out
 
 
