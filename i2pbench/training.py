@@ -55,7 +55,7 @@ import numpy as np
 import torch
 
 from .console import progress_bar
-from .files import atomic_write_bytes, atomic_write_json, load_torch_file
+from .files import atomic_write_bytes, atomic_write_json, atomic_write_text, load_torch_file
 from .loader import stable_seed
 
 GROUP = "i2pbench.trainers"
@@ -414,13 +414,13 @@ class Trainer:
             return
         lines = path.read_text().splitlines(keepends=True)
         if len(lines) > rows + 1:
-            path.write_text("".join(lines[: rows + 1]))
+            atomic_write_text(path, "".join(lines[: rows + 1]))   # a kill here keeps the old log whole
         val = path.parent / "val.csv"
         if val.is_file() and rows:
             # validation rows after the resumed step are redone too
             vl = val.read_text().splitlines(keepends=True)
             keep = [vl[0]] + [ln for ln in vl[1:] if int(ln.split(",")[0]) <= rows]
-            val.write_text("".join(keep))
+            atomic_write_text(val, "".join(keep))
 
     @staticmethod
     def _append_log(path: Path, row: dict, fields):
