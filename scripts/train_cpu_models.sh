@@ -86,6 +86,18 @@ for run in teacher-cpu-mini-long teacher-cpu-mini-q5; do
     $P scripts/scaling_table.py --run runs/$run --evals runs/scaling/$run --offset 654 --by-frame 400,500,600
 done
 
+# (d) the plateau (issue 10): from scratch, reference start against a 200-step linear warm-up, side by
+#     side with one thread each (reports/teacher_cpu.md, "A start without the plateau")
+for arm in reference warmup; do
+    extra=$([ $arm = warmup ] && echo "--warmup-steps 200" || true)
+    $I train teacher --data data/7scenes-mini --preset cpu --out runs/plateau-$arm --threads 1 --workers 0 \
+        --val-pairs 0 --max-steps 300 $extra &
+done
+wait
+$P scripts/plateau_table.py runs/plateau-reference runs/plateau-warmup
+$I plot-training --run "runs/plateau-reference:reference start" --run "runs/plateau-warmup:warm-up 200 steps" \
+    --out reports/figures/teacher_cpu_plateau_warmup.png --smooth 20
+
 # Next session: continue the q5 run. runs/ is not kept between sessions, so start from the shipped
 # weights (float16 -> float32; Adam's moments and the step counter start afresh, the per-epoch
 # decay restarts at 1e-4): the logs of the runs so far are in reports/teacher_cpu/logs/.
