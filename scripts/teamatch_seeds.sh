@@ -18,7 +18,7 @@ cd "$(dirname "$0")/.."
 I=.venv/bin/i2pbench
 STEPS=${STEPS:-500}
 SEEDS=${SEEDS:-"1 2 3"}
-INIT=checkpoints/teacher-cpu-7scenes-mini-q5.pt
+INIT=checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt
 R=runs/teamatch-seeds-$STEPS
 OUT=reports/teamatch_cpu/7scenes-mini-seeds-$STEPS
 COMMON=(--data data/7scenes-mini-q5 --preset cpu --init "$INIT" --max-steps "$STEPS" --threads 2 --workers 0

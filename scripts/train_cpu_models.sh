@@ -98,9 +98,41 @@ $P scripts/plateau_table.py runs/plateau-reference runs/plateau-warmup
 $I plot-training --run "runs/plateau-reference:reference start" --run "runs/plateau-warmup:warm-up 200 steps" \
     --out reports/figures/teacher_cpu_plateau_warmup.png --smooth 20
 
-# Next session: continue the q5 run. runs/ is not kept between sessions, so start from the shipped
-# weights (float16 -> float32; Adam's moments and the step counter start afresh, the per-epoch
-# decay restarts at 1e-4): the logs of the runs so far are in reports/teacher_cpu/logs/.
-#   $I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5.pt \
+# (e) 2026-12-15, second session: the q5 run resumed (its runs/ folder had survived) for one
+#     135-minute chunk, alone on the machine (paused with scripts/training_pause.sh while tests ran),
+#     4,397 -> 10,332 run steps (10,986 in all), then shipped and evaluated; snapshots for the scaling table
+$I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 135 --out runs/teacher-cpu-mini-q5 --resume
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-mini-q5/model.pt checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt --data data/7scenes-mini \
+    --out runs/eval-teacher-cpu-mini-q5-11k --occlusion $OCC
+$I evaluate --run runs/eval-teacher-cpu-mini-q5-11k/occlusion-0.00 --ransac-seeds 5
+# the train split (109 first-frame pairs of frames 0-399): the gap to the test split
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt --data data/7scenes-mini \
+    --split train --out runs/eval-teacher-cpu-mini-q5-11k-train
+$I evaluate --run runs/eval-teacher-cpu-mini-q5-11k-train/occlusion-0.00 --ransac-seeds 5
+# another domain: the real-trained teacher on the synthetic demo test split
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5.pt --data data/synthetic \
+    --out runs/cross-q5-on-synthetic
+for step in 006000 008000 009000 010000; do   # snapshots (run steps; + 654 in all)
+    $I eval --matcher teacher --checkpoint runs/teacher-cpu-mini-q5/snapshots/model-step$step.pt \
+        --data data/7scenes-mini --out runs/scaling/teacher-cpu-mini-q5/step-$step
+    $I evaluate --run runs/scaling/teacher-cpu-mini-q5/step-$step/occlusion-0.00 --ransac-seeds 5
+done
+mkdir -p runs/scaling/teacher-cpu-mini-q5/step-010332
+ln -sfn ../../../eval-teacher-cpu-mini-q5-11k/occlusion-0.00 runs/scaling/teacher-cpu-mini-q5/step-010332/occlusion-0.00
+$P scripts/scaling_table.py --run runs/teacher-cpu-mini-q5 --evals runs/scaling/teacher-cpu-mini-q5 --offset 654 --by-frame 400,500,600
+$I report --results runs/eval-teacher-cpu-mini-3k:"teacher-cpu, 3,654 steps" \
+    --results runs/eval-teacher-cpu-mini-q5:"teacher-cpu, q5 data" \
+    --results runs/eval-teacher-cpu-mini-q5-11k:"teacher-cpu, q5 data, 10,986 steps" \
+    --delta-against "teacher-cpu, 3,654 steps" --out reports/teacher_cpu/7scenes-mini-long
+
+# Next session: continue the q5 run with --resume if runs/teacher-cpu-mini-q5 is still there (the
+# command of (e)), else from the shipped weights (float16 -> float32; Adam's moments and the step
+# counter start afresh, the per-epoch decay restarts at 1e-4); the logs are in reports/teacher_cpu/logs/:
+#   $I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
 #       --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
 #       --snapshot-every 500 --time-budget 120 --out runs/teacher-cpu-mini-q5b
+# then the synthetic card (render + prepare ~30 min: `i2pbench prepare synthetic --protocol synthetic-train
+# --out data/synthetic-train`) and scripts/teamatch_seeds.sh (issue 11).
