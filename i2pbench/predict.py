@@ -143,7 +143,6 @@ def predict(
     Returns:
         the run folder.
     """
-
     out = Path(out)
     params = dict(params or {})
     if isinstance(matcher, str):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -47,13 +48,18 @@ class Entry:
     def oracle(self) -> bool:
         return bool(self.summary.get("oracle"))
 
+    @cached_property
+    def run_info(self) -> dict:
+        """The run's ``run.json``, read once ({} when it is missing or unreadable)."""
+        try:
+            return json.loads((self.eval_dir.parent / "run.json").read_text())
+        except (OSError, ValueError):
+            return {}
+
     @property
     def query_depth(self) -> bool:
         """The matcher was given the query depth (run.json; a run written before the field: False)."""
-        try:
-            return bool(json.loads((self.eval_dir.parent / "run.json").read_text()).get("query_depth"))
-        except (OSError, ValueError):
-            return False
+        return bool(self.run_info.get("query_depth"))
 
     @property
     def aggregate(self) -> str:
@@ -97,10 +103,7 @@ def find_entries(path: Path, label: str | None = None) -> list[Entry]:
 
 def _run_data(e: Entry) -> str | None:
     """The prepared folder an entry's predictions were made on (its run.json)."""
-    try:
-        return json.loads((e.eval_dir.parent / "run.json").read_text())["config"]["data"]
-    except (OSError, ValueError, KeyError):
-        return None
+    return e.run_info.get("config", {}).get("data")
 
 
 def check_protocols(entries: list[Entry]) -> dict:

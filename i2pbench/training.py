@@ -245,7 +245,6 @@ class Trainer:
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
-
         self._init_distributed()
         if self.s.threads:
             torch.set_num_threads(self.s.threads)

@@ -60,16 +60,11 @@ class SyntheticConfig:
 
     @classmethod
     def from_protocol(cls, protocol, scenes=None, seed=None, frames=None, sequences=None, misregistration=None):
-        cfg = protocol.synthetic or SyntheticSpec()   # a card without [synthetic]: the spec's defaults
-        cam = protocol.dataset.intrinsics
-        pick = lambda v, default: v if v is not None else default  # noqa: E731
-        return cls(
-            scenes=int(pick(scenes, cfg.scenes)), sequences_per_scene=int(pick(sequences, cfg.sequences_per_scene)),
-            frames_per_sequence=int(pick(frames, cfg.frames_per_sequence)), seed=int(pick(seed, cfg.seed)),
-            misregistration=bool(pick(misregistration, cfg.misregistration)),
-            detail=cfg.detail, test_scenes=cfg.test_scenes,
-            width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
-        )
+        # the card's [synthetic] (the spec's defaults when it has none) and camera, then the overrides
+        values = asdict(protocol.synthetic or SyntheticSpec()) | asdict(protocol.dataset.intrinsics)
+        overrides = {"scenes": scenes, "sequences_per_scene": sequences, "frames_per_sequence": frames,
+                     "seed": seed, "misregistration": misregistration}
+        return cls(**values | {k: v for k, v in overrides.items() if v is not None})
 
     def __post_init__(self):
         if not (0.0 <= self.detail <= 1.0):
