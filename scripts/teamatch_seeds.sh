@@ -9,6 +9,8 @@
 #   bash scripts/teamatch_seeds.sh                   # STEPS=500 per run: ~6 x 7 min + 6 x 3.5 min eval on 2 cores
 #   STEPS=1000 SEEDS="1 2 3 4 5" bash scripts/teamatch_seeds.sh
 #   ABLATIONS=1 bash scripts/teamatch_seeds.sh       # also one seed of each ablation row (Tables 4-6, literal reading)
+#   THREADS=1 bash scripts/teamatch_seeds.sh         # 1 torch thread (training and evaluation), to share 2 cores with
+#                                                    # another 1-thread run
 #
 # Needs data/7scenes-mini and data/7scenes-mini-q5 (scripts/train_cpu_models.sh prepares them).
 # A killed run of this script resumes: training continues from its last checkpoint, evaluation
@@ -18,10 +20,12 @@ cd "$(dirname "$0")/.."
 I=.venv/bin/i2pbench
 STEPS=${STEPS:-500}
 SEEDS=${SEEDS:-"1 2 3"}
+THREADS=${THREADS:-2}
+export OMP_NUM_THREADS=$THREADS   # evaluation takes torch's default thread count from it
 INIT=checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt
 R=runs/teamatch-seeds-$STEPS
 OUT=reports/teamatch_cpu/7scenes-mini-seeds-$STEPS
-COMMON=(--data data/7scenes-mini-q5 --preset cpu --init "$INIT" --max-steps "$STEPS" --threads 2 --workers 0
+COMMON=(--data data/7scenes-mini-q5 --preset cpu --init "$INIT" --max-steps "$STEPS" --threads "$THREADS" --workers 0
         --val-pairs 0 --param photometric=0.5)
 
 train() {  # train MATCHER OUT ARGS...: a fresh run, or the rest of a killed one (a finished one is a no-op)

@@ -128,11 +128,20 @@ $I report --results runs/eval-teacher-cpu-mini-3k:"teacher-cpu, 3,654 steps" \
     --results runs/eval-teacher-cpu-mini-q5-11k:"teacher-cpu, q5 data, 10,986 steps" \
     --delta-against "teacher-cpu, 3,654 steps" --out reports/teacher_cpu/7scenes-mini-long
 
-# Next session: continue the q5 run with --resume if runs/teacher-cpu-mini-q5 is still there (the
-# command of (e)), else from the shipped weights (float16 -> float32; Adam's moments and the step
-# counter start afresh, the per-epoch decay restarts at 1e-4); the logs are in reports/teacher_cpu/logs/:
-#   $I train teacher --data data/7scenes-mini-q5 --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
-#       --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-#       --snapshot-every 500 --time-budget 120 --out runs/teacher-cpu-mini-q5b
-# then the synthetic card (render + prepare ~30 min: `i2pbench prepare synthetic --protocol synthetic-train
-# --out data/synthetic-train`) and scripts/teamatch_seeds.sh (issue 11).
+# (f) 2026-12-15, third session: the training-scale synthetic card (render + prepare, 2 workers:
+#     4,800 frames in 1,209 s = 4.0 frames/s, 23.6 min in all; 1,258 train / 72 val / 111 test pairs)
+$I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
+#     the synthetic teacher, started from the real q5 teacher (its features; the synthetic-only start sits
+#     in the plateau), one thread, beside (g) and the seeds of issue 11 (one thread each on 2 cores)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
+    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 100 --out runs/teacher-cpu-synthetic-train
+# (g) a learning-rate drop on the real teacher: the 10,986-step weights, 600 more steps at 1e-5
+OMP_NUM_THREADS=1 $I train teacher --data data/7scenes-mini-q5 --preset cpu \
+    --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt --lr 1e-5 --max-steps 600 --threads 1 --workers 0 \
+    --val-pairs 0 --precision bf16 --param photometric=0.5 --snapshot-every 200 --out runs/teacher-cpu-mini-q5-lr1e-5
+OMP_NUM_THREADS=1 $I eval --matcher teacher --checkpoint runs/teacher-cpu-mini-q5-lr1e-5/model.pt \
+    --data data/7scenes-mini --out runs/eval-teacher-cpu-mini-q5-lr1e-5 --occlusion $OCC
+$I evaluate --run runs/eval-teacher-cpu-mini-q5-lr1e-5/occlusion-0.00 --ransac-seeds 5
+# (h) issue 11: teacher vs TeaMatch fine-tuned from the 10,986-step teacher, 3 seeds, one thread
+STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh
