@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 I=.venv/bin/i2pbench
 $I prepare synthetic --out data/synthetic --figures reports/figures "$@"
-$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic.pt --data data/synthetic \
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic \
     --out runs/demo-teacher-cpu
 $I report --results runs/demo-teacher-cpu:teacher-cpu --out reports/demo
 echo "[demo] outputs: data/synthetic/summary.json, reports/figures/synthetic_contact_sheet.png,"

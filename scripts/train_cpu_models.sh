@@ -131,11 +131,17 @@ $I report --results runs/eval-teacher-cpu-mini-3k:"teacher-cpu, 3,654 steps" \
 # (f) 2026-12-15, third session: the training-scale synthetic card (render + prepare, 2 workers:
 #     4,800 frames in 1,209 s = 4.0 frames/s, 23.6 min in all; 1,258 train / 72 val / 111 test pairs)
 $I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
-#     the synthetic teacher, started from the real q5 teacher (its features; the synthetic-only start sits
-#     in the plateau), one thread, beside (g) and the seeds of issue 11 (one thread each on 2 cores)
+#     the synthetic teacher, started from the real q5 teacher (its features did not transfer: fine recall
+#     0.4-0.8 % over the first 50 steps, as from scratch), one thread, beside (g) and the seeds of issue 11
 $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
     --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
     --snapshot-every 500 --time-budget 100 --out runs/teacher-cpu-synthetic-train
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train/model.pt checkpoints/teacher-cpu-synthetic-train.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic \
+    --out runs/eval-teacher-cpu-synthetic-train-on-demo
+#     next chunk: the same train command with --threads 2 --time-budget 120 --resume (reports/teacher_cpu.md)
 # (g) a learning-rate drop on the real teacher: the 10,986-step weights, 600 more steps at 1e-5
 OMP_NUM_THREADS=1 $I train teacher --data data/7scenes-mini-q5 --preset cpu \
     --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt --lr 1e-5 --max-steps 600 --threads 1 --workers 0 \
@@ -143,5 +149,15 @@ OMP_NUM_THREADS=1 $I train teacher --data data/7scenes-mini-q5 --preset cpu \
 OMP_NUM_THREADS=1 $I eval --matcher teacher --checkpoint runs/teacher-cpu-mini-q5-lr1e-5/model.pt \
     --data data/7scenes-mini --out runs/eval-teacher-cpu-mini-q5-lr1e-5 --occlusion $OCC
 $I evaluate --run runs/eval-teacher-cpu-mini-q5-lr1e-5/occlusion-0.00 --ransac-seeds 5
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-mini-q5-lr1e-5/model.pt checkpoints/teacher-cpu-7scenes-mini-q5-lr.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5-lr.pt --data data/7scenes-mini \
+    --out runs/eval-teacher-cpu-mini-q5-lr --occlusion $OCC
+$I evaluate --run runs/eval-teacher-cpu-mini-q5-lr/occlusion-0.00 --ransac-seeds 5
 # (h) issue 11: teacher vs TeaMatch fine-tuned from the 10,986-step teacher, 3 seeds, one thread
 STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh
+$P -m i2pbench_matchers.matr.teacher ship runs/teamatch-seeds-300/teamatch-s1/model.pt checkpoints/teamatch-cpu-7scenes-mini-ft.pt
+$I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-7scenes-mini-ft.pt --data data/7scenes-mini \
+    --out runs/eval-teamatch-cpu-mini-ft --occlusion $OCC
+$I report --results runs/eval-teacher-cpu-mini-q5-11k:"teacher-cpu, 10,986 steps" \
+    --results runs/eval-teacher-cpu-mini-q5-lr:"teacher-cpu, +600 steps at lr 1e-5" \
+    --delta-against "teacher-cpu, 10,986 steps" --out reports/teacher_cpu/7scenes-mini-lr
