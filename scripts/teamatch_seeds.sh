@@ -11,6 +11,7 @@
 #   ABLATIONS=1 bash scripts/teamatch_seeds.sh       # also one seed of each ablation row (Tables 4-6, literal reading)
 #   THREADS=1 bash scripts/teamatch_seeds.sh         # 1 torch thread (training and evaluation), to share 2 cores with
 #                                                    # another 1-thread run
+#   STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh   # what reports/teamatch_cpu.md ran: 70 min beside another run
 #
 # Needs data/7scenes-mini and data/7scenes-mini-q5 (scripts/train_cpu_models.sh prepares them).
 # A killed run of this script resumes: training continues from its last checkpoint, evaluation

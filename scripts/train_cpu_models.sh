@@ -138,7 +138,11 @@ $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/tea
     --snapshot-every 500 --time-budget 100 --out runs/teacher-cpu-synthetic-train
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train/model.pt checkpoints/teacher-cpu-synthetic-train.pt
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic-train \
-    --out runs/eval-teacher-cpu-synthetic-train
+    --out runs/eval-teacher-cpu-synthetic-train --occlusion $OCC
+for st in 001000 002000 003000; do   # the synthetic scaling curve
+    $I eval --matcher teacher --checkpoint runs/teacher-cpu-synthetic-train/snapshots/model-step$st.pt \
+        --data data/synthetic-train --out runs/scaling/teacher-cpu-synthetic-train/step-$st
+done
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic \
     --out runs/eval-teacher-cpu-synthetic-train-on-demo
 #     next chunk: the same train command with --threads 2 --time-budget 120 --resume (reports/teacher_cpu.md)
