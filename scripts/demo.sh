@@ -8,7 +8,7 @@ bash scripts/setup.sh
 I=.venv/bin/i2pbench
 $I prepare synthetic --out data/synthetic --figures reports/figures "$@"
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic \
-    --out runs/demo-teacher-cpu
-$I report --results runs/demo-teacher-cpu:teacher-cpu --out reports/demo
+    --out runs/demo-teacher-synthetic-train
+$I report --results runs/demo-teacher-synthetic-train:teacher-cpu --out reports/demo
 echo "[demo] outputs: data/synthetic/summary.json, reports/figures/synthetic_contact_sheet.png,"
-echo "[demo]          runs/demo-teacher-cpu/ (predictions, results.csv), reports/demo/ (tables *.tex, figures *.png)"
+echo "[demo]          runs/demo-teacher-synthetic-train/ (predictions, results.csv), reports/demo/ (tables *.tex, figures *.png)"
