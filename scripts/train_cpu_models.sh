@@ -145,7 +145,11 @@ for st in 001000 002000 003000; do   # the synthetic scaling curve
 done
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic \
     --out runs/eval-teacher-cpu-synthetic-train-on-demo
-#     next chunk: the same train command with --threads 2 --time-budget 120 --resume (reports/teacher_cpu.md)
+#     then one 15-minute chunk alone (3,684 -> 4,523 steps; not shipped or evaluated yet); the next chunk is
+#     the same command with --time-budget 120 (reports/teacher_cpu.md)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 15 --out runs/teacher-cpu-synthetic-train --resume
 # (g) a learning-rate drop on the real teacher: the 10,986-step weights, 600 more steps at 1e-5
 OMP_NUM_THREADS=1 $I train teacher --data data/7scenes-mini-q5 --preset cpu \
     --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt --lr 1e-5 --max-steps 600 --threads 1 --workers 0 \
@@ -157,11 +161,11 @@ $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-mini-q5-lr1e-5/model.
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5-lr.pt --data data/7scenes-mini \
     --out runs/eval-teacher-cpu-mini-q5-lr --occlusion $OCC
 $I evaluate --run runs/eval-teacher-cpu-mini-q5-lr/occlusion-0.00 --ransac-seeds 5
+$I report --results runs/eval-teacher-cpu-mini-q5-11k:"teacher-cpu, 10,986 steps" \
+    --results runs/eval-teacher-cpu-mini-q5-lr:"teacher-cpu, +600 steps at lr 1e-5" \
+    --delta-against "teacher-cpu, 10,986 steps" --out reports/teacher_cpu/7scenes-mini-lr
 # (h) issue 11: teacher vs TeaMatch fine-tuned from the 10,986-step teacher, 3 seeds, one thread
 STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh
 $P -m i2pbench_matchers.matr.teacher ship runs/teamatch-seeds-300/teamatch-s1/model.pt checkpoints/teamatch-cpu-7scenes-mini-ft.pt
 $I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-7scenes-mini-ft.pt --data data/7scenes-mini \
     --out runs/eval-teamatch-cpu-mini-ft --occlusion $OCC
-$I report --results runs/eval-teacher-cpu-mini-q5-11k:"teacher-cpu, 10,986 steps" \
-    --results runs/eval-teacher-cpu-mini-q5-lr:"teacher-cpu, +600 steps at lr 1e-5" \
-    --delta-against "teacher-cpu, 10,986 steps" --out reports/teacher_cpu/7scenes-mini-lr
