@@ -118,7 +118,7 @@ def prepare_synthetic(
     export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
 ):
     """Render the built-in synthetic benchmark in the 7-Scenes layout, then prepare it."""
-    from .datasets.synthetic import SyntheticConfig, render_dataset
+    from .datasets.synthetic import RenderedConfigMismatch, SyntheticConfig, render_dataset
     from .protocol import load_protocol
 
     try:
@@ -132,7 +132,10 @@ def prepare_synthetic(
         raise typer.Exit(2) from None
     out = out or Path("data") / Path(protocol).stem
     raw = out / "raw"
-    stats = render_dataset(raw, cfg, workers=workers)
+    try:
+        stats = render_dataset(raw, cfg, workers=workers)
+    except RenderedConfigMismatch as exc:
+        _fail(str(exc))
     console.print(f"rendered {stats['frames']} frames ({stats['rendered']} new) in {stats['seconds']:.1f} s "
                   f"= {stats['frames_per_s']:.1f} frames/s -> {raw}")
     _run_prepare(raw, out, protocol, workers, export_matr_metadata)

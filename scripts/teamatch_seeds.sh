@@ -12,8 +12,11 @@
 #   THREADS=1 bash scripts/teamatch_seeds.sh         # 1 torch thread (training and evaluation), to share 2 cores with
 #                                                    # another 1-thread run
 #   STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh   # what reports/teamatch_cpu.md ran: 70 min beside another run
+#   INIT=... LR=1e-5 TAG=lr1e-5 bash scripts/teamatch_seeds.sh  # another start / learning rate; TAG names the folders
+#   TRAIN_DATA=data/synthetic-train TEST_DATA=data/synthetic-train NAME=synthetic-train INIT=... bash scripts/teamatch_seeds.sh
 #
-# Needs data/7scenes-mini and data/7scenes-mini-q5 (scripts/train_cpu_models.sh prepares them).
+# Needs data/7scenes-mini and data/7scenes-mini-q5 (scripts/train_cpu_models.sh prepares them), or
+# the TRAIN_DATA / TEST_DATA folders named.
 # A killed run of this script resumes: training continues from its last checkpoint, evaluation
 # skips finished pairs, and finished runs are not redone.
 set -euo pipefail
@@ -23,11 +26,17 @@ STEPS=${STEPS:-500}
 SEEDS=${SEEDS:-"1 2 3"}
 THREADS=${THREADS:-2}
 export OMP_NUM_THREADS=$THREADS   # evaluation takes torch's default thread count from it
-INIT=checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt
-R=runs/teamatch-seeds-$STEPS
-OUT=reports/teamatch_cpu/7scenes-mini-seeds-$STEPS
-COMMON=(--data data/7scenes-mini-q5 --preset cpu --init "$INIT" --max-steps "$STEPS" --threads "$THREADS" --workers 0
-        --val-pairs 0 --param photometric=0.5)
+INIT=${INIT:-checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt}
+LR=${LR:-0}                            # 0 = the preset's learning rate (1e-4 for cpu)
+PRECISION=${PRECISION:-fp32}
+TRAIN_DATA=${TRAIN_DATA:-data/7scenes-mini-q5}
+TEST_DATA=${TEST_DATA:-data/7scenes-mini}
+NAME=${NAME:-7scenes-mini}             # report folder: reports/teamatch_cpu/$NAME-seeds-$STEPS[-$TAG]
+SUFFIX=${TAG:+-$TAG}
+R=runs/teamatch-seeds-$STEPS$([ "$NAME" = 7scenes-mini ] || echo "-$NAME")$SUFFIX
+OUT=reports/teamatch_cpu/$NAME-seeds-$STEPS$SUFFIX
+COMMON=(--data "$TRAIN_DATA" --preset cpu --init "$INIT" --max-steps "$STEPS" --threads "$THREADS" --workers 0
+        --val-pairs 0 --param photometric=0.5 --lr "$LR" --precision "$PRECISION")
 
 train() {  # train MATCHER OUT ARGS...: a fresh run, or the rest of a killed one (a finished one is a no-op)
     local name=$1 out=$2; shift 2
@@ -39,7 +48,7 @@ results=()
 for seed in $SEEDS; do
     for m in teacher teamatch; do
         train $m $R/$m-s$seed --seed $seed
-        $I eval --matcher $m --checkpoint $R/$m-s$seed/model.pt --data data/7scenes-mini \
+        $I eval --matcher $m --checkpoint $R/$m-s$seed/model.pt --data "$TEST_DATA" \
             --out $R/eval-$m-s$seed --occlusion 0.2,0.4,0.6
         label=$([ $m = teacher ] && echo "teacher +FT" || echo "TeaMatch +FT")
         results+=(--results "$R/eval-$m-s$seed:$label")
@@ -56,7 +65,7 @@ if [ "${ABLATIONS:-0}" = 1 ]; then   # one seed each: loss terms, split strategy
              modes=geometry modes=context modes=lowrank reading=literal; do
         tag=${a//[=+]/-}
         train teamatch $R/teamatch-$tag-s$seed --seed $seed --ablation $a
-        $I eval --matcher teamatch --checkpoint $R/teamatch-$tag-s$seed/model.pt --data data/7scenes-mini \
+        $I eval --matcher teamatch --checkpoint $R/teamatch-$tag-s$seed/model.pt --data "$TEST_DATA" \
             --out $R/eval-teamatch-$tag-s$seed --occlusion 0.2,0.4,0.6
         ab+=(--results "$R/eval-teamatch-$tag-s$seed:TeaMatch $a")
     done

@@ -25,6 +25,24 @@ def test_wrong_layout_is_a_clear_error(tmp_path):
     assert res.exit_code == 2 and "rgbd-scenes-v2-scene_XX" in res.output
 
 
+def test_synthetic_folder_of_another_card_version_is_a_clear_error(tmp_path):
+    """A folder rendered by an older card (v1.0 of the demo's card had no fine detail) is refused with
+    one line naming the folder and the setting that differs, before anything is rendered."""
+    from dataclasses import asdict
+
+    from i2pbench.datasets.synthetic import SyntheticConfig
+    from i2pbench.protocol import load_protocol
+
+    raw = tmp_path / "synthetic" / "raw"
+    raw.mkdir(parents=True)
+    old = asdict(SyntheticConfig.from_protocol(load_protocol("synthetic"))) | {"detail": 0.0}
+    (raw / "synthetic.json").write_text(json.dumps(old))
+    res = runner.invoke(app, ["prepare", "synthetic", "--out", str(tmp_path / "synthetic"), "--workers", "1"])
+    assert res.exit_code == 2, res.output
+    assert "detail: 0.0 there, 1.0 asked" in res.output and "delete the folder" in res.output
+    assert "Traceback" not in res.output and not (raw / "room00").exists()
+
+
 def test_prepare_and_contact_sheet(tmp_path, format_fixture):
     fixture_sequence(format_fixture, tmp_path / "raw" / "redkitchen" / "seq-01", range(50))
     res = runner.invoke(app, ["prepare", "7scenes", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "o"),

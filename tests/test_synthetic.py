@@ -1,10 +1,12 @@
 """The synthetic benchmark: rendered in the 7-Scenes layout, prepared by the same adapter."""
 
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
+from i2pbench.datasets.synthetic import RenderedConfigMismatch, SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
 from i2pbench.files import read_depth_raw, read_pose
 from i2pbench.manifest import read_pairs
 
@@ -44,8 +46,11 @@ def test_render_is_deterministic_and_resumable(tiny, tmp_path):
     assert np.array_equal(d1, read_depth_raw(root / "raw/room00/seq-01/frame-000007.depth.png"))
     again = render_dataset(root / "raw", TINY, workers=1)
     assert again["rendered"] == 0  # nothing redone
-    with pytest.raises(ValueError, match="rendered with"):
-        render_dataset(root / "raw", SyntheticConfig(scenes=2), workers=1)
+    with pytest.raises(RenderedConfigMismatch, match="rendered with other settings") as exc:
+        render_dataset(root / "raw", dataclasses.replace(TINY, scenes=2, detail=1.0), workers=1)
+    # the message names what differs, and only that
+    assert "scenes: 1 there, 2 asked" in str(exc.value) and "detail: 0.0 there, 1.0 asked" in str(exc.value)
+    assert "seed" not in str(exc.value)
 
 
 def test_depth_and_poses_are_consistent(tiny):

@@ -457,11 +457,16 @@ def _render_task(args):
     return index
 
 
+class RenderedConfigMismatch(ValueError):
+    """The output folder holds renders of another configuration (another card version or options)."""
+
+
 def render_dataset(root: str | Path, cfg: SyntheticConfig, workers: int = 2) -> dict:
     """Render (or finish rendering) the synthetic dataset under ``root`` in the 7-Scenes layout.
 
     Frames already on disk (all three files present) are kept, so an interrupted render resumes;
-    a folder rendered with a different configuration is refused.
+    a folder rendered with a different configuration is refused (:class:`RenderedConfigMismatch`,
+    naming the settings that differ).
 
     Returns:
         ``{"frames", "rendered", "seconds", "frames_per_s"}``.
@@ -474,8 +479,9 @@ def render_dataset(root: str | Path, cfg: SyntheticConfig, workers: int = 2) -> 
         # fields added later (detail, test_scenes) take their defaults for folders rendered before
         have = asdict(SyntheticConfig()) | json.loads(card.read_text())
         if have != want:
-            raise ValueError(f"{root} holds a synthetic dataset rendered with {have}, not {want}; "
-                             "use another --out or delete the folder")
+            diff = ", ".join(f"{k}: {have.get(k)!r} there, {want[k]!r} asked" for k in want if have.get(k) != want[k])
+            raise RenderedConfigMismatch(f"{root} holds a synthetic dataset rendered with other settings "
+                                         f"({diff}); use another --out or delete the folder")
     atomic_write_json(card, want)
     tasks = []
     for scene in range(cfg.scenes):
