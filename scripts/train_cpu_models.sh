@@ -2,7 +2,9 @@
 # The CPU-preset models shipped in checkpoints/ and the results in reports/teacher_cpu.md and
 # reports/teamatch_cpu.md: every command that made them, in order. 2 cores, torch threads 2.
 # Needs data/synthetic (`i2pbench prepare synthetic --out data/synthetic`) and data/7scenes-mini
-# (see scripts/example_reports.sh). About 2 h 40 min of CPU in all.
+# (see scripts/example_reports.sh). About 2 h 40 min of CPU in all for the first part; the long runs
+# below took ~12 CPU hours more. The first teacher-cpu-synthetic model trained on the demo card's
+# v1.0 (no fine detail: a copy of protocols/synthetic.toml with `detail = 0.0` renders it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 I=.venv/bin/i2pbench
@@ -169,3 +171,27 @@ STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh
 $P -m i2pbench_matchers.matr.teacher ship runs/teamatch-seeds-300/teamatch-s1/model.pt checkpoints/teamatch-cpu-7scenes-mini-ft.pt
 $I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-7scenes-mini-ft.pt --data data/7scenes-mini \
     --out runs/eval-teamatch-cpu-mini-ft --occlusion $OCC
+# (i) 2026-12-15, fourth session: the synthetic teacher resumed alone (2 threads; paused for two
+#     snapshot evaluations), stopped after its 8,500-step snapshot (3.07 CPU h of logged steps), which
+#     is shipped; the run folder resumes from its last checkpoint with the same command
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 125 --out runs/teacher-cpu-synthetic-train --resume
+for st in 005000 006500; do
+    $I eval --matcher teacher --checkpoint runs/teacher-cpu-synthetic-train/snapshots/model-step$st.pt \
+        --data data/synthetic-train --out runs/scaling/teacher-cpu-synthetic-train/step-$st
+done
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train/snapshots/model-step008500.pt \
+    checkpoints/teacher-cpu-synthetic-train.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-8500
+# (j) the shipped 8,500-step synthetic teacher fine-tuned 800 steps at lr 1e-5, seed 1, as the teacher
+#     and with TeaMatch, side by side with one thread each (the commands teamatch_seeds.sh runs, started
+#     by hand to run in parallel), then evaluated with the occlusion sweep and compared
+R=runs/teamatch-seeds-800-synthetic-train-lr1e-5
+for m in teacher teamatch; do
+    OMP_NUM_THREADS=1 $I train $m --out $R/$m-s1 --data data/synthetic-train --preset cpu \
+        --init checkpoints/teacher-cpu-synthetic-train.pt --max-steps 800 --threads 1 --workers 0 --val-pairs 0 \
+        --param photometric=0.5 --lr 1e-5 --precision bf16 --seed 1 &
+done
+wait
