@@ -195,3 +195,17 @@ for m in teacher teamatch; do
         --param photometric=0.5 --lr 1e-5 --precision bf16 --seed 1 &
 done
 wait
+$P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-lr.pt
+$P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-ft.pt
+OMP_NUM_THREADS=1 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-lr.pt \
+    --data data/synthetic-train --out runs/eval-teacher-cpu-synthetic-train-lr --occlusion $OCC &
+OMP_NUM_THREADS=1 $I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-synthetic-train-ft.pt \
+    --data data/synthetic-train --out runs/eval-teamatch-cpu-synthetic-train-ft --occlusion $OCC &
+wait
+$I report --results runs/eval-teacher-cpu-synthetic-train-lr:"teacher +FT" \
+    --results runs/eval-teamatch-cpu-synthetic-train-ft:"TeaMatch +FT" --delta-against "teacher +FT" \
+    --out reports/teamatch_cpu/synthetic-train-ft-800-lr1e-5
+$I report --results runs/eval-teacher-cpu-synthetic-train-8500:"teacher-cpu, 8,500 steps" \
+    --results runs/eval-teacher-cpu-synthetic-train-lr:"teacher-cpu, +800 steps at lr 1e-5" \
+    --delta-against "teacher-cpu, 8,500 steps" --out reports/teacher_cpu/synthetic-train-lr
+# the demo (scripts/demo.sh) then evaluates these two files on data/synthetic (card v1.1)
