@@ -209,3 +209,8 @@ $I report --results runs/eval-teacher-cpu-synthetic-train-8500:"teacher-cpu, 8,5
     --results runs/eval-teacher-cpu-synthetic-train-lr:"teacher-cpu, +800 steps at lr 1e-5" \
     --delta-against "teacher-cpu, 8,500 steps" --out reports/teacher_cpu/synthetic-train-lr
 # the demo (scripts/demo.sh) then evaluates these two files on data/synthetic (card v1.1)
+# (k) then the base run alone for one more 35-minute chunk (8,500 -> 10,444 steps; not evaluated or
+#     shipped yet); the next chunk is the same command with --time-budget 120
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --snapshot-every 500 --time-budget 35 --out runs/teacher-cpu-synthetic-train --resume
