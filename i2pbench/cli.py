@@ -128,8 +128,7 @@ def prepare_synthetic(
         cfg = SyntheticConfig.from_protocol(card, scenes=scenes, seed=seed, frames=frames, sequences=sequences,
                                             misregistration=misregistration or None)
     except (FileNotFoundError, ValueError) as exc:
-        console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)
-        raise typer.Exit(2) from None
+        _fail(str(exc))
     out = out or Path("data") / Path(protocol).stem
     raw = out / "raw"
     try:

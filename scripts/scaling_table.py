@@ -50,15 +50,19 @@ def eval_summary(run: Path, ransac_seeds: int = 1) -> tuple[dict, Path] | tuple[
     return json.loads(evals[-1].read_text()), evals[-1].parent
 
 
+def subset_means(rows: list[dict], keep) -> dict:
+    """Mean over the pairs of ``results.csv`` rows for which ``keep(row)`` holds: IR / FMR / RR in %."""
+    sel = [r for r in rows if keep(r)]
+    n = len(sel)
+    mean = lambda k: 100.0 * sum(float(r[k]) for r in sel) / n if n else float("nan")  # noqa: E731
+    return {"pairs": n, "ir": mean("ir"), "fmr": mean("fmr"), "rr": mean("rr")}
+
+
 def by_frame(eval_dir: Path, edges: list[int]) -> list[dict]:
     rows = list(csv.DictReader(open(eval_dir / "results.csv")))
-    out = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        sel = [r for r in rows if lo <= int(re.search(r"-i(\d+)-", r["pair_id"]).group(1)) < hi]
-        n = len(sel)
-        mean = lambda k: 100.0 * sum(float(r[k]) for r in sel) / n if n else float("nan")  # noqa: E731
-        out.append({"frames": f"{lo}-{hi - 1}", "pairs": n, "ir": mean("ir"), "fmr": mean("fmr"), "rr": mean("rr")})
-    return out
+    frame = lambda r: int(re.search(r"-i(\d+)-", r["pair_id"]).group(1))  # noqa: E731
+    return [{"frames": f"{lo}-{hi - 1}"} | subset_means(rows, lambda r: lo <= frame(r) < hi)
+            for lo, hi in zip(edges[:-1], edges[1:])]
 
 
 def main(argv=None):
