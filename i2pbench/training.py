@@ -46,6 +46,7 @@ import csv
 import io
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass
 from importlib.metadata import entry_points
@@ -119,6 +120,37 @@ def autocast(precision: str, device: torch.device | str):
     if precision == "bf16":
         return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
     raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+
+
+BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")   # /proc/cpuinfo flags of native bfloat16 arithmetic
+
+
+def cpu_has_native_bf16(cpuinfo: str | None = None) -> bool | None:
+    """Whether this CPU does bfloat16 arithmetic in hardware (AVX512-BF16 or AMX), read from the
+    ``flags`` lines of ``/proc/cpuinfo`` (or the text given); None where that file does not exist.
+
+    Why it matters: without those units oneDNN emulates bfloat16, and ``--precision bf16`` is
+    several times slower than fp32 instead of faster (measured on an AVX2-only AMD EPYC, 2 threads:
+    16-21 s per synthetic-train step under bf16 against 2.2-2.5 s under fp32; reports/teacher_cpu.md)."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return None
+    flags = {f for line in cpuinfo.splitlines() if line.startswith("flags") for f in line.partition(":")[2].split()}
+    if not flags:
+        return None
+    return any(f in flags for f in BF16_CPU_FLAGS)
+
+
+def bf16_speed_warning(precision: str, device: torch.device | str, cpuinfo: str | None = None) -> str | None:
+    """The warning to print for ``precision`` on ``device``, or None: only ``bf16`` on a CPU known
+    to lack bfloat16 units warns (the run goes on: a resumed bf16 run keeps its arithmetic)."""
+    if precision != "bf16" or torch.device(device).type != "cpu" or cpu_has_native_bf16(cpuinfo) is not False:
+        return None
+    return ("warning: --precision bf16 on a CPU without bfloat16 units (no " + " / ".join(BF16_CPU_FLAGS)
+            + " in /proc/cpuinfo): autocast is emulated and runs several times slower than fp32; "
+              "start new runs with --precision fp32 on this machine")
 
 
 def prepare_for_precision(model: torch.nn.Module, precision: str) -> None:
@@ -264,6 +296,9 @@ class Trainer:
                                                           ("max_steps", "epochs", "workers", "threads",
                                                            "val_pairs", "val_every_epochs", "time_budget_s",
                                                            "snapshot_every")}))
+        warning = bf16_speed_warning(self.s.precision, self.device)
+        if warning and self.rank == 0:
+            print(warning, file=sys.stderr, flush=True)
         torch.manual_seed(self.s.seed)
         if ckpt is not None:
             self.task_state = ckpt["state"]

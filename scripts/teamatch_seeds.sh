@@ -14,6 +14,8 @@
 #   STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh   # what reports/teamatch_cpu.md ran: 70 min beside another run
 #   INIT=... LR=1e-5 TAG=lr1e-5 bash scripts/teamatch_seeds.sh  # another start / learning rate; TAG names the folders
 #   TRAIN_DATA=data/synthetic-train TEST_DATA=data/synthetic-train NAME=synthetic-train INIT=... bash scripts/teamatch_seeds.sh
+#   PARALLEL=1 bash scripts/teamatch_seeds.sh        # each seed's two arms side by side, one torch thread each
+#                                                    # (two 1-thread runs on 2 cores beat one 2-thread run after another)
 #
 # Needs data/7scenes-mini and data/7scenes-mini-q5 (scripts/train_cpu_models.sh prepares them), or
 # the TRAIN_DATA / TEST_DATA folders named.
@@ -21,7 +23,7 @@
 # skips finished pairs, and finished runs are not redone.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-I=.venv/bin/i2pbench
+I=${I:-.venv/bin/i2pbench}   # I=... runs another i2pbench (a dry run: I=echo)
 STEPS=${STEPS:-500}
 SEEDS=${SEEDS:-"1 2 3"}
 THREADS=${THREADS:-2}
@@ -44,15 +46,32 @@ train() {  # train MATCHER OUT ARGS...: a fresh run, or the rest of a killed one
     else $I train "$name" --out "$out" "${COMMON[@]}" "$@"; fi
 }
 
+evaluate() {  # evaluate MATCHER RUN EVAL_OUT: the occlusion sweep on the test split (finished pairs are skipped)
+    $I eval --matcher "$1" --checkpoint "$2/model.pt" --data "$TEST_DATA" --out "$3" --occlusion 0.2,0.4,0.6
+}
+
+both() {  # both FUNCTION SEED: run FUNCTION for the teacher arm and the TeaMatch arm, side by side with PARALLEL=1
+    local f=$1 seed=$2
+    if [ "${PARALLEL:-0}" = 1 ]; then
+        local pids=()
+        for m in teacher teamatch; do $f $m $seed & pids+=($!); done
+        local rc=0
+        for p in "${pids[@]}"; do wait "$p" || rc=$?; done   # wait for both, then fail if either failed
+        return $rc
+    fi
+    for m in teacher teamatch; do $f $m $seed; done
+}
+train_arm() { train "$1" $R/$1-s$2 --seed "$2"; }
+eval_arm() { evaluate "$1" $R/$1-s$2 $R/eval-$1-s$2; }
+
+if [ "${PARALLEL:-0}" = 1 ]; then
+    [ "$THREADS" = 1 ] || { echo "PARALLEL=1 needs THREADS=1 (two runs of $THREADS threads would share 2 cores)" >&2; exit 2; }
+fi
 results=()
 for seed in $SEEDS; do
-    for m in teacher teamatch; do
-        train $m $R/$m-s$seed --seed $seed
-        $I eval --matcher $m --checkpoint $R/$m-s$seed/model.pt --data "$TEST_DATA" \
-            --out $R/eval-$m-s$seed --occlusion 0.2,0.4,0.6
-        label=$([ $m = teacher ] && echo "teacher +FT" || echo "TeaMatch +FT")
-        results+=(--results "$R/eval-$m-s$seed:$label")
-    done
+    both train_arm $seed
+    both eval_arm $seed
+    results+=(--results "$R/eval-teacher-s$seed:teacher +FT" --results "$R/eval-teamatch-s$seed:TeaMatch +FT")
 done
 $I report "${results[@]}" --delta-against "teacher +FT" --out $OUT
 $I plot-training --run "$R/teacher-s$(echo $SEEDS | cut -d' ' -f1):teacher +FT" \
@@ -65,8 +84,7 @@ if [ "${ABLATIONS:-0}" = 1 ]; then   # one seed each: loss terms, split strategy
              modes=geometry modes=context modes=lowrank reading=literal; do
         tag=${a//[=+]/-}
         train teamatch $R/teamatch-$tag-s$seed --seed $seed --ablation $a
-        $I eval --matcher teamatch --checkpoint $R/teamatch-$tag-s$seed/model.pt --data "$TEST_DATA" \
-            --out $R/eval-teamatch-$tag-s$seed --occlusion 0.2,0.4,0.6
+        evaluate teamatch $R/teamatch-$tag-s$seed $R/eval-teamatch-$tag-s$seed
         ab+=(--results "$R/eval-teamatch-$tag-s$seed:TeaMatch $a")
     done
     $I report "${ab[@]}" --delta-against "TeaMatch +FT" --out $OUT/ablations

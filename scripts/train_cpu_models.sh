@@ -214,3 +214,40 @@ $I report --results runs/eval-teacher-cpu-synthetic-train-8500:"teacher-cpu, 8,5
 $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt \
     --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
     --snapshot-every 500 --time-budget 35 --out runs/teacher-cpu-synthetic-train --resume
+# (l) 2026-12-18, fifth session, on another kind of machine: an AMD EPYC with AVX2 only (no
+#     AVX512-BF16 / AMX), where bf16 autocast is emulated (the first steps of the command below with
+#     --precision bf16 took 16-21 s, fp32 2.2-2.5 s; `train` now warns) and the synthetic-train render ran
+#     at 2.4 frames/s (38.6 min in all). The run folder of (k) did not survive the session (runs/ is
+#     not kept), so the shipped 8,500-step weights continue in a new run: fresh Adam, hence a 200-step
+#     linear warm-up to the base run's own rate at that point (8.9e-5); seed 2 (another data order). That
+#     session was cut off after 1,074 steps of this command with --precision fp32 and its run folder lost
+#     too; nothing from it is shipped.
+# (m) 2026-12-18, sixth session, back on an AMX Xeon (bf16 native; render 3.2 frames/s, 30.0 min
+#     render + prepare): the same continuation in bf16, 80 minutes; its last snapshot is shipped as
+#     the new base, so that the next session starts from it even if runs/ is lost again
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 80 \
+    --out runs/teacher-cpu-synthetic-train-cont
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-11k.pt
+#     then the learning-rate drop, teacher and TeaMatch side by side (one thread each), with their
+#     occlusion sweeps and the comparison report, and both shipped
+PARALLEL=1 THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-11k.pt bash scripts/teamatch_seeds.sh
+R=runs/teamatch-seeds-400-synthetic-train-base-lr1e-5
+$P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-11k-lr.pt
+$P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-11k-ft.pt
+for f in teacher-cpu-synthetic-train-11k teacher-cpu-synthetic-train-11k-lr; do
+    $I eval --matcher teacher --checkpoint checkpoints/$f.pt --data data/synthetic-train --out runs/eval-$f
+done
+$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-11k/occlusion-0.00 \
+    $R/eval-teacher-s1/occlusion-0.00 $R/eval-teamatch-s1/occlusion-0.00
+$P scripts/rr_failure_modes.py $R/eval-teacher-s1/occlusion-0.00 $R/eval-teamatch-s1/occlusion-0.00
+#     RR over 5 PnP input orders: the shipped file, the float32 export, and the fourth session's -lr file
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-11k-lr/occlusion-0.00 --ransac-seeds 5
+$I evaluate --run $R/eval-teacher-s1/occlusion-0.00 --ransac-seeds 5
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-lr.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-lr
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-lr/occlusion-0.00 --ransac-seeds 5

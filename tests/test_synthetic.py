@@ -127,3 +127,32 @@ def test_training_card_loads_with_its_options():
     cfg = SyntheticConfig.from_protocol(card)
     assert cfg.detail == 1.0 and cfg.test_scenes == 2 and cfg.scenes == 16 and cfg.seed == 1
     assert card.pairs.train_query_stride == 3 and cfg.frames_per_sequence == 75
+
+
+def _value_noise_per_corner(p, seed):
+    """The lattice noise evaluated corner by corner, as first written (the fast one must equal it)."""
+    from i2pbench.datasets.synthetic import _hash01
+
+    f = np.floor(p)
+    i = f.astype(np.int64)
+    t = p - f
+    t = t * t * (3 - 2 * t)
+    out = np.zeros(len(p))
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                wgt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1]) * (t[:, 2] if dz else 1 - t[:, 2])
+                out += wgt * _hash01(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
+    return out
+
+
+def test_value_noise_is_bit_for_bit_the_per_corner_evaluation():
+    """The renders of a card version must not change with a speed-up: exact equality, not closeness,
+    over negative and positive coordinates, lattice points and the seeds the textures use."""
+    from i2pbench.datasets.synthetic import _value_noise
+
+    rng = np.random.default_rng(3)
+    p = np.concatenate([rng.uniform(-300, 300, (20000, 3)), np.round(rng.uniform(-5, 5, (500, 3))),
+                        rng.uniform(-1e4, 1e4, (2000, 3))])
+    for seed in (0, 11, 99_999, 100_014):
+        assert np.array_equal(_value_noise(p, seed), _value_noise_per_corner(p, seed))

@@ -370,3 +370,23 @@ def test_warmup_ramps_the_learning_rate_and_is_kept_on_resume(tiny_synthetic, tm
     assert np.allclose([r["lr"] for r in rows], want)
     bad = _train(data, tmp_path / "neg", "--max-steps", "1", "--warmup-steps", "-3")
     assert bad.returncode == 2 and "--warmup-steps" in bad.stdout
+
+
+def test_bf16_on_a_cpu_without_bfloat16_units_warns_and_fp32_does_not():
+    """An AVX2-only CPU emulates bfloat16 (16-21 s per step against 2.2-2.5 s in fp32, measured): a bf16
+    run there says so; a CPU with AVX512-BF16 or AMX, fp32, a GPU, or an unknown CPU say nothing."""
+    from i2pbench.training import bf16_speed_warning, cpu_has_native_bf16
+
+    avx2 = "processor\t: 0\nflags\t\t: fpu sse sse2 avx avx2 fma\nprocessor\t: 1\nflags\t\t: fpu sse sse2 avx avx2 fma\n"
+    amx = "flags\t\t: fpu avx2 avx512f avx512_bf16 amx_bf16 amx_tile\n"
+    avx512_only = "flags\t\t: fpu avx2 avx512f avx512bw\n"
+    assert cpu_has_native_bf16(avx2) is False
+    assert cpu_has_native_bf16(amx) is True
+    assert cpu_has_native_bf16(avx512_only) is False
+    assert cpu_has_native_bf16("model name : something\n") is None   # no flags line: unknown
+    msg = bf16_speed_warning("bf16", "cpu", avx2)
+    assert msg and "--precision fp32" in msg and "avx512_bf16" in msg
+    assert bf16_speed_warning("bf16", "cpu", amx) is None
+    assert bf16_speed_warning("fp32", "cpu", avx2) is None
+    assert bf16_speed_warning("bf16", "cuda", avx2) is None
+    assert bf16_speed_warning("bf16", "cpu", "") is None

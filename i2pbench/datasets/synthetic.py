@@ -310,17 +310,36 @@ def _hash01(ix, iy, iz, seed):
 
 
 def _value_noise(p: np.ndarray, seed: int) -> np.ndarray:
-    """Trilinear lattice noise in [0, 1] for (N, 3) points (lattice spacing 1)."""
+    """Trilinear lattice noise in [0, 1] for (N, 3) points (lattice spacing 1).
+
+    The value at each of a cell's 8 corners is ``_hash01`` of the corner; the per-axis products of
+    the hash and the per-axis weights are formed once and combined per corner (XOR and the int64
+    wrap-around are exact, the weight products keep their order), so the result is bit for bit the
+    per-corner evaluation at about half the cost: this noise is most of a frame's render time."""
     f = np.floor(p)
     i = f.astype(np.int64)
     t = p - f
     t = t * t * (3 - 2 * t)
+    hx = (i[:, 0] * 73856093, (i[:, 0] + 1) * 73856093)
+    hy = (i[:, 1] * 19349663, (i[:, 1] + 1) * 19349663)
+    hz = (i[:, 2] * 83492791, (i[:, 2] + 1) * 83492791)
+    wx, wy, wz = ((1 - t[:, k], t[:, k]) for k in range(3))
+    salt = seed * 2654435761
     out = np.zeros(len(p))
     for dx in (0, 1):
         for dy in (0, 1):
+            hxy = hx[dx] ^ hy[dy]
+            wxy = wx[dx] * wy[dy]
             for dz in (0, 1):
-                wgt = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1]) * (t[:, 2] if dz else 1 - t[:, 2])
-                out += wgt * _hash01(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz, seed)
+                h = hxy ^ hz[dz]
+                h ^= salt
+                h ^= h >> 13
+                h *= 1274126177
+                h ^= h >> 16
+                h &= 0xFFFFFF
+                w = wxy * wz[dz]
+                w *= h / float(0xFFFFFF)
+                out += w
     return out
 
 
