@@ -303,10 +303,23 @@ class RoomRenderer:
         return lut[(np.clip(img, 0, 1) * 4095 + 0.5).astype(np.int32)]
 
 
+_HASH_AXES = (73856093, 19349663, 83492791)   # per-axis multipliers of the lattice hash
+_HASH_SEED = 2654435761
+
+
+def _mix01(h):
+    """The lattice hash's final mix of the combined int64 key ``h`` (an array it may overwrite) to
+    [0, 1]: the one place of these constants, so ``_hash01`` and ``_value_noise`` cannot drift."""
+    h ^= h >> 13
+    h *= 1274126177
+    h ^= h >> 16
+    h &= 0xFFFFFF
+    return h / float(0xFFFFFF)
+
+
 def _hash01(ix, iy, iz, seed):
-    h = (ix * 73856093) ^ (iy * 19349663) ^ (iz * 83492791) ^ (seed * 2654435761)
-    h = (h ^ (h >> 13)) * 1274126177
-    return ((h ^ (h >> 16)) & 0xFFFFFF) / float(0xFFFFFF)
+    h = (ix * _HASH_AXES[0]) ^ (iy * _HASH_AXES[1]) ^ (iz * _HASH_AXES[2]) ^ (seed * _HASH_SEED)
+    return _mix01(h)
 
 
 def _value_noise(p: np.ndarray, seed: int) -> np.ndarray:
@@ -320,11 +333,9 @@ def _value_noise(p: np.ndarray, seed: int) -> np.ndarray:
     i = f.astype(np.int64)
     t = p - f
     t = t * t * (3 - 2 * t)
-    hx = (i[:, 0] * 73856093, (i[:, 0] + 1) * 73856093)
-    hy = (i[:, 1] * 19349663, (i[:, 1] + 1) * 19349663)
-    hz = (i[:, 2] * 83492791, (i[:, 2] + 1) * 83492791)
+    hx, hy, hz = ((i[:, k] * m, (i[:, k] + 1) * m) for k, m in enumerate(_HASH_AXES))
     wx, wy, wz = ((1 - t[:, k], t[:, k]) for k in range(3))
-    salt = seed * 2654435761
+    salt = seed * _HASH_SEED
     out = np.zeros(len(p))
     for dx in (0, 1):
         for dy in (0, 1):
@@ -333,12 +344,8 @@ def _value_noise(p: np.ndarray, seed: int) -> np.ndarray:
             for dz in (0, 1):
                 h = hxy ^ hz[dz]
                 h ^= salt
-                h ^= h >> 13
-                h *= 1274126177
-                h ^= h >> 16
-                h &= 0xFFFFFF
                 w = wxy * wz[dz]
-                w *= h / float(0xFFFFFF)
+                w *= _mix01(h)
                 out += w
     return out
 
