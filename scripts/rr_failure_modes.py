@@ -2,7 +2,8 @@
 
     python scripts/rr_failure_modes.py runs/eval-teacher-cpu-synthetic-train-lr/occlusion-0.00 [...]
 
-For each run (an ``i2pbench eval`` level folder, or its ``eval-*`` subfolder) prints, over pairs:
+For each run (an ``i2pbench eval`` level folder; its newest one-RANSAC-order OpenCV evaluation, as
+scripts/scaling_table.py and scene_split_metrics.py read) prints, over pairs:
 how many register, and of the others how many are near misses (RMSE under 2x the protocol's
 threshold: a slightly better pose would count), how many are far off, and how many got no pose at
 all (PnP failed or too few correspondences), each with the median IR and correspondence count of
@@ -12,21 +13,11 @@ its bucket. Read from ``results.csv`` and the threshold in ``summary.json``; not
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
 import pandas as pd
-
-
-def newest_eval(run: Path) -> Path:
-    """The eval folder (with results.csv) of ``run``: itself, or its newest ``eval-*`` subfolder."""
-    if (run / "results.csv").is_file():
-        return run
-    evals = sorted(run.glob("eval-*/results.csv"), key=lambda p: p.stat().st_mtime)
-    if not evals:
-        raise SystemExit(f"{run}: no results.csv (run `i2pbench eval` / `i2pbench evaluate` first)")
-    return evals[-1].parent
+from scaling_table import eval_summary
 
 
 def buckets(results: pd.DataFrame, rmse_threshold_m: float) -> list[tuple[str, pd.DataFrame]]:
@@ -47,10 +38,11 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", type=Path)
     args = ap.parse_args()
     for run in args.runs:
-        ev = newest_eval(run)
+        summary, ev = eval_summary(run)
+        if summary is None:
+            raise SystemExit(f"{run}: no evaluation with one RANSAC order (run `i2pbench eval` first)")
         res = pd.read_csv(ev / "results.csv")
-        settings = json.loads((ev / "summary.json").read_text()).get("settings", {})
-        thr = float(settings.get("rmse_threshold_m", 0.1))
+        thr = float(summary["settings"]["rmse_threshold_m"])
         print(f"\n{ev} ({len(res)} pairs, RMSE threshold {thr:g} m)")
         print("| outcome | pairs | % | median IR, % | median correspondences | median RMSE, m |")
         print("|---|---|---|---|---|---|")
