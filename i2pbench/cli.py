@@ -612,6 +612,13 @@ def train_cmd(
         raise typer.Exit(2) from None
     if int(__import__("os").environ.get("RANK", "0")) == 0:
         console.print(summary)
+    if "stopped_by_signal" in summary:   # saved, but not finished: a wrapper script must not go on
+        import signal
+
+        name = summary["stopped_by_signal"]
+        console.print(f"stopped by {name} at step {summary['end_step']} (checkpoint and model.pt written); "
+                      "continue with the same command and --resume")
+        raise typer.Exit(128 + int(signal.Signals[name]))
 
 
 @app.command("plot-training")

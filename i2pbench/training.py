@@ -21,6 +21,8 @@ its model, its samples and its loss; this module owns everything else, the same 
   AMX / AVX512-BF16 and for GPUs; ``fp32`` (default) is the reference arithmetic;
 - ``time_budget_s``: stop cleanly after this much wall-clock time (checkpoint and ``model.pt`` at
   the step reached), so a long run proceeds in chunks: rerun the same command with ``--resume``;
+  a SIGINT / SIGTERM (Ctrl-C, ``kill``, a batch system's stop) does the same at the end of the
+  step in progress, so a stopped run loses no finished step (a second signal stops at once);
   ``snapshot_every``: keep ``snapshots/model-stepNNNNNN.pt`` exports along the way (scaling curves).
 
 Task interface (duck-typed)::
@@ -46,7 +48,9 @@ import csv
 import io
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass
 from importlib.metadata import entry_points
@@ -173,6 +177,36 @@ def to_float32(obj):
     if isinstance(obj, (list, tuple)):
         return type(obj)(to_float32(v) for v in obj)
     return obj
+
+
+@contextlib.contextmanager
+def stop_requests(signals: tuple = (signal.SIGINT, signal.SIGTERM)):
+    """Turn the first of ``signals`` into a request that the loop reads at the end of a step.
+
+    Yields a dict whose ``"signal"`` is None until a signal arrives, then its number. A second
+    signal restores the previous handler and re-raises, so a stuck step can still be interrupted.
+    Outside the main thread (where Python cannot install handlers) nothing is installed.
+    """
+    box = {"signal": None}
+    if threading.current_thread() is not threading.main_thread():
+        yield box
+        return
+    previous = {}
+
+    def handler(signum, frame):
+        if box["signal"] is not None:
+            signal.signal(signum, previous[signum])
+            signal.raise_signal(signum)
+            return
+        box["signal"] = signum
+
+    for s in signals:
+        previous[s] = signal.signal(s, handler)
+    try:
+        yield box
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 class _StepSamples(torch.utils.data.Dataset):
@@ -342,7 +376,7 @@ class Trainer:
         fields = None
         t_start = t_last = time.perf_counter()
         done = start
-        with progress:
+        with progress, stop_requests() as stop:
             bar = progress.add_task(f"train {self.task.name}", total=end, completed=start, info="")
             step = start
             for items in loader if start < end else []:
@@ -408,9 +442,14 @@ class Trainer:
                     import torch.distributed as dist
 
                     dist.barrier()
-                if self.s.time_budget_s and done < end and self._budget_spent(t_start):
-                    summary["stopped_by_time_budget"] = True
-                    break
+                if done < end:
+                    reason = self._stop_reason(t_start, stop["signal"])
+                    if reason == "signal":
+                        summary["stopped_by_signal"] = signal.Signals(stop["signal"]).name
+                        break
+                    if reason == "time_budget":
+                        summary["stopped_by_time_budget"] = True
+                        break
         if self.rank == 0:
             self._save_checkpoint(model, opt, sched, done, log_rows)
             self._export(model, done)
@@ -418,14 +457,16 @@ class Trainer:
                     "checkpoint": str(ck_path), "model": str(self.out / "model.pt")}
         return summary
 
-    def _budget_spent(self, t_start: float) -> bool:
-        """All ranks stop at the same step: rank 0's clock decides."""
-        spent = torch.tensor([float(time.perf_counter() - t_start >= self.s.time_budget_s)])
+    def _stop_reason(self, t_start: float, signalled: int | None) -> str | None:
+        """"signal", "time_budget" or None. All ranks stop at the same step: rank 0's signal and
+        clock decide (under torchrun every rank gets the signal, but not at the same step)."""
+        spent = bool(self.s.time_budget_s) and time.perf_counter() - t_start >= self.s.time_budget_s
+        code = torch.tensor([2.0 if signalled is not None else float(spent)])
         if self.world > 1:
             import torch.distributed as dist
 
-            dist.broadcast(spent, 0)
-        return bool(spent.item())
+            dist.broadcast(code, 0)
+        return {2: "signal", 1: "time_budget"}.get(int(code.item()))
 
     def _validate(self, model, step: int, epoch: int):
         model.eval()

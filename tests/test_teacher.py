@@ -241,6 +241,36 @@ def test_time_budget_stops_cleanly_and_resume_finishes(tiny_synthetic, tmp_path)
     assert bad.returncode == 2 and "--max-steps" in bad.stdout and not (tmp_path / "neg").exists()
 
 
+def test_sigterm_saves_the_step_reached_and_resume_continues(tiny_synthetic, tmp_path):
+    """A stop signal (a session's end, ``kill``) checkpoints at the end of the step in progress,
+    even between the 50-step checkpoints, and exits 128 + 15 so wrapper scripts do not go on."""
+    import signal
+    import time
+
+    data, out = tiny_synthetic[0] / "out", tmp_path / "r"
+    cmd = [sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(out),
+           "--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500",
+           "--workers", "0", "--threads", "1",
+           "--val-pairs", "0", "--checkpoint-every", "1000", "--max-steps", "500"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = out / "train_log.csv"
+    deadline = time.monotonic() + 300
+    while not (log.is_file() and len(log.read_text().splitlines()) >= 3) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[0]
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    text = proc.communicate(timeout=300)[0]
+    assert proc.returncode == 128 + signal.SIGTERM, text
+    assert "SIGTERM" in text and "--resume" in text
+    step = torch.load(out / "checkpoint.pt", weights_only=False)["step"]
+    assert 2 <= step < 500
+    assert torch.load(out / "model.pt", weights_only=False)["trained_steps"] == step
+    assert len(log.read_text().splitlines()) == step + 1
+    rest = _train(data, out, "--max-steps", str(step + 1), "--resume")
+    assert rest.returncode == 0, rest.stdout + rest.stderr
+    assert len(log.read_text().splitlines()) == step + 2
+
+
 def test_bf16_training_keeps_float32_weights_and_its_precision_on_resume(tiny_synthetic, tmp_path):
     data = tiny_synthetic[0] / "out"
     one = _train(data, tmp_path / "bf", "--max-steps", "1", "--precision", "bf16", "--param", "photometric=1")
