@@ -251,3 +251,21 @@ $I evaluate --run $R/eval-teacher-s1/occlusion-0.00 --ransac-seeds 5
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-lr.pt --data data/synthetic-train \
     --out runs/eval-teacher-cpu-synthetic-train-lr
 $I evaluate --run runs/eval-teacher-cpu-synthetic-train-lr/occlusion-0.00 --ransac-seeds 5
+# (n) 2026-12-18, seventh session, an AMX Xeon (bf16 native), data/ and runs/ of (m) still there:
+#     the same run resumed for 88 minutes at one thread, beside issue 11's TeaMatch ablations
+#     (scripts/teamatch_seeds.sh with ABLATIONS=1, at the other thread), 3,148 more steps
+#     (14,598 in all), shipped as the next base
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 88 \
+    --out runs/teacher-cpu-synthetic-train-cont --resume
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-14k.pt
+#     then the learning-rate drop, teacher and TeaMatch one after the other (one thread, the
+#     ablations still running beside them), with their occlusion sweeps and the comparison report
+THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base14k-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-14k.pt bash scripts/teamatch_seeds.sh
+R=runs/teamatch-seeds-400-synthetic-train-base14k-lr1e-5
+$P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-14k-lr.pt
+$P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-14k-ft.pt

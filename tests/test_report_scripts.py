@@ -31,3 +31,27 @@ def test_failure_modes_bucket_each_pair_once_by_its_pose_error():
     })
     got = {name.split(" (")[0]: list(g["pair_id"]) for name, g in mod.buckets(res, 0.1)}
     assert got == {"registered": ["a"], "near miss": ["b", "c"], "far off": ["d"], "no pose": ["e"]}
+
+
+def test_pnp_inlier_check_registers_exact_matches_and_not_too_few_or_wrong_ones():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from i2pbench.types import Intrinsics
+
+    mod = _load("pnp_inlier_check")
+    intr = Intrinsics(fx=500.0, fy=500.0, cx=320.0, cy=240.0, width=640, height=480)
+    rng = np.random.default_rng(0)
+    cloud = np.column_stack([rng.uniform(-1, 1, 200), rng.uniform(-0.8, 0.8, 200), rng.uniform(2, 4, 200)])
+    cam_from_cloud = np.eye(4)
+    cam_from_cloud[:3, 3] = [0.05, -0.02, 0.1]
+    cam = cloud + cam_from_cloud[:3, 3]
+    pixels = np.column_stack([500 * cam[:, 0] / cam[:, 2] + 320, 500 * cam[:, 1] / cam[:, 2] + 240])
+    pair, target = SimpleNamespace(intrinsics=intr, points=cloud), SimpleNamespace(cam_from_cloud=cam_from_cloud)
+    s = {"solver": "opencv", "pnp_reprojection_px": 8.0, "pnp_max_iterations": 50000, "pnp_confidence": 0.99,
+         "rmse_threshold_m": 0.1}
+    assert mod.registered(pixels, cloud, pair, target, s)
+    assert not mod.registered(pixels[:3], cloud[:3], pair, target, s)         # fewer than 4: not registered
+    wrong = pixels[rng.permutation(len(pixels))]                               # every match an outlier
+    assert not mod.registered(wrong, cloud, pair, target, s)
