@@ -444,29 +444,40 @@ class Trainer:
                     dist.barrier()
                 if done < end:
                     reason = self._stop_reason(t_start, stop["signal"])
-                    if reason == "signal":
-                        summary["stopped_by_signal"] = signal.Signals(stop["signal"]).name
-                        break
                     if reason == "time_budget":
                         summary["stopped_by_time_budget"] = True
                         break
-        if self.rank == 0:
+                    if reason is not None:
+                        summary["stopped_by_signal"] = signal.Signals(reason).name
+                        break
+        # a finished run resumed again trains nothing and keeps its files byte for byte (its
+        # model.pt's sha256 is what evaluations record); a missing or stale export is redone
+        if self.rank == 0 and not (done == start and self._exported_at(done)):
             self._save_checkpoint(model, opt, sched, done, log_rows)
             self._export(model, done)
         summary |= {"end_step": done, "planned_steps": end,
                     "checkpoint": str(ck_path), "model": str(self.out / "model.pt")}
         return summary
 
-    def _stop_reason(self, t_start: float, signalled: int | None) -> str | None:
-        """"signal", "time_budget" or None. All ranks stop at the same step: rank 0's signal and
-        clock decide (under torchrun every rank gets the signal, but not at the same step)."""
+    def _exported_at(self, step: int) -> bool:
+        """Whether OUT/model.pt exists and holds the weights of ``step`` (a readable export)."""
+        try:
+            return int(load_torch_file(self.out / "model.pt", what="exported model")["trained_steps"]) == step
+        except Exception:   # missing, unreadable or without the field: export again
+            return False
+
+    def _stop_reason(self, t_start: float, signalled: int | None) -> int | str | None:
+        """The signal number that asked to stop, "time_budget", or None (go on). All ranks stop at
+        the same step: rank 0's signal and clock decide (under torchrun every rank gets the
+        signal, but not at the same step), and every rank gets rank 0's signal number."""
         spent = bool(self.s.time_budget_s) and time.perf_counter() - t_start >= self.s.time_budget_s
-        code = torch.tensor([2.0 if signalled is not None else float(spent)])
+        code = torch.tensor([float(signalled) if signalled is not None else -1.0 if spent else 0.0])
         if self.world > 1:
             import torch.distributed as dist
 
             dist.broadcast(code, 0)
-        return {2: "signal", 1: "time_budget"}.get(int(code.item()))
+        code = int(code.item())
+        return code if code > 0 else "time_budget" if code == -1 else None
 
     def _validate(self, model, step: int, epoch: int):
         model.eval()

@@ -237,6 +237,12 @@ def test_time_budget_stops_cleanly_and_resume_finishes(tiny_synthetic, tmp_path)
     assert snaps == ["model-step000002.pt"]
     assert torch.load(tmp_path / "r" / "snapshots" / snaps[0], weights_only=False)["trained_steps"] == 2
     assert len((tmp_path / "r" / "train_log.csv").read_text().splitlines()) == 4
+    # resuming the finished run again (other chunk settings) rewrites neither file: evaluations
+    # record model.pt's sha256
+    files = {n: (tmp_path / "r" / n).read_bytes() for n in ("checkpoint.pt", "model.pt")}
+    again = _train(data, tmp_path / "r", "--max-steps", "3", "--resume", "--snapshot-every", "5")
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert all((tmp_path / "r" / n).read_bytes() == b for n, b in files.items())
     bad = _train(data, tmp_path / "neg", "--max-steps", "-1")
     assert bad.returncode == 2 and "--max-steps" in bad.stdout and not (tmp_path / "neg").exists()
 
