@@ -27,22 +27,21 @@ from pathlib import Path
 
 import numpy as np
 
+from i2pbench.evaluate import evaluate_pair
 from i2pbench.loader import PreparedPairs
-from i2pbench.metrics import correspondence_residuals_m, rmse_m
-from i2pbench.pose import solve
+from i2pbench.metrics import correspondence_residuals_m
 from i2pbench.predict import load_prediction
+from i2pbench.types import Correspondences
 from scaling_table import eval_summary
 
 SUBSETS = (("all", np.inf), ("inliers < 5 cm", 0.05), ("inliers < 2 cm", 0.02), ("top half by score", None))
 
 
 def registered(pixels: np.ndarray, points: np.ndarray, pair, target, s: dict) -> bool:
-    """The protocol's registration test on one correspondence set (fewer than 4: not registered)."""
-    if len(pixels) < 4:
-        return False
-    pose = solve(s["solver"], pixels, points, pair.intrinsics, seed=0, reprojection_px=s["pnp_reprojection_px"],
-                 max_iterations=s["pnp_max_iterations"], confidence=s["pnp_confidence"])
-    return bool(pose.success and rmse_m(pair.points, target.cam_from_cloud, pose.cam_from_cloud) < s["rmse_threshold_m"])
+    """The protocol's registration test on one correspondence set: ``evaluate``'s own per-pair
+    code (``evaluate_pair``, one PnP order), so the subsets are judged exactly as the full set is."""
+    subset = Correspondences(pixels, points, np.zeros(len(pixels), np.float32))
+    return evaluate_pair(subset, pair, target, s | {"ransac_seeds": 1})["rr"] > 0
 
 
 def check(run: Path) -> dict:

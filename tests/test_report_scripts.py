@@ -48,9 +48,10 @@ def test_pnp_inlier_check_registers_exact_matches_and_not_too_few_or_wrong_ones(
     cam_from_cloud[:3, 3] = [0.05, -0.02, 0.1]
     cam = cloud + cam_from_cloud[:3, 3]
     pixels = np.column_stack([500 * cam[:, 0] / cam[:, 2] + 320, 500 * cam[:, 1] / cam[:, 2] + 240])
-    pair, target = SimpleNamespace(intrinsics=intr, points=cloud), SimpleNamespace(cam_from_cloud=cam_from_cloud)
+    pair = SimpleNamespace(intrinsics=intr, points=cloud)
+    target = SimpleNamespace(cam_from_cloud=cam_from_cloud, depth=np.zeros((480, 640)))   # depth: IR only
     s = {"solver": "opencv", "pnp_reprojection_px": 8.0, "pnp_max_iterations": 50000, "pnp_confidence": 0.99,
-         "rmse_threshold_m": 0.1}
+         "rmse_threshold_m": 0.1, "inlier_threshold_m": 0.05, "fmr_threshold": 0.1, "ransac_seeds": 1}
     assert mod.registered(pixels, cloud, pair, target, s)
     assert not mod.registered(pixels[:3], cloud[:3], pair, target, s)         # fewer than 4: not registered
     wrong = pixels[rng.permutation(len(pixels))]                               # every match an outlier
