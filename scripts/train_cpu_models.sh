@@ -269,3 +269,54 @@ THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-tra
 R=runs/teamatch-seeds-400-synthetic-train-base14k-lr1e-5
 $P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-14k-lr.pt
 $P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-14k-ft.pt
+
+# (o) 2026-12-18, eighth session: does the synthetic data help the real model? (issue 10)
+#     The synthetic run first resumed for 84 steps (6,098 -> 6,182 run steps, 14,682 in all; stopped
+#     with SIGINT to free the thread, not shipped), then the two arms of the comparison, one thread
+#     each: the same real start (the q5 teacher at 10,986 steps), the same q5 recipe and seed, 1,500
+#     real steps, with and without the 14,998-step synthetic training in between (-14k-lr is that
+#     start continued on synthetic-train; its zero-shot 7scenes-mini test IR is 0.6 %)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 85 \
+    --out runs/teacher-cpu-synthetic-train-cont --resume   # SIGINT after 84 steps; next session: --resume again
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-14k-lr.pt --data data/7scenes-mini \
+    --out runs/eval-synthetic-14k-lr-on-mini
+for arm in from-synthetic:checkpoints/teacher-cpu-synthetic-train-14k-lr.pt \
+           from-11k:checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt; do
+    name=${arm%%:*} init=${arm#*:}
+    $I train teacher --data data/7scenes-mini-q5 --preset cpu --init $init --max-steps 1500 --threads 1 \
+        --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 --snapshot-every 500 \
+        --out runs/teacher-cpu-mini-q5-$name
+    for st in 000500 001000 001500; do
+        $I eval --matcher teacher --checkpoint runs/teacher-cpu-mini-q5-$name/snapshots/model-step$st.pt \
+            --data data/7scenes-mini --out runs/scaling/teacher-cpu-mini-q5-$name/step-$st
+        $I evaluate --run runs/scaling/teacher-cpu-mini-q5-$name/step-$st/occlusion-0.00 --ransac-seeds 5
+    done
+    #     then the learning-rate drop of (g): 600 steps at 1e-5, exported as float16 and evaluated
+    $I train teacher --data data/7scenes-mini-q5 --preset cpu --init runs/teacher-cpu-mini-q5-$name/model.pt \
+        --lr 1e-5 --max-steps 600 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+        --snapshot-every 200 --out runs/teacher-cpu-mini-q5-$name-lr1e-5
+done
+#     float16 exports, evaluated with the sweep; not shipped (neither beats -q5-lr, see the report)
+for arm in from-synthetic:from-synthetic-lr from-11k:12k-lr; do
+    run=${arm%%:*} name=${arm#*:}
+    $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-mini-q5-$run-lr1e-5/model.pt \
+        runs/unshipped/teacher-cpu-7scenes-mini-q5-$name.pt
+    $I eval --matcher teacher --checkpoint runs/unshipped/teacher-cpu-7scenes-mini-q5-$name.pt --data data/7scenes-mini \
+        --out runs/eval-teacher-cpu-mini-q5-$name --occlusion $OCC
+    $I evaluate --run runs/eval-teacher-cpu-mini-q5-$name/occlusion-0.00 --ransac-seeds 5
+done
+#     the train split (109 first-frame pairs of frames 0-399) of the via-synthetic export and of -q5-lr
+$I eval --matcher teacher --checkpoint runs/unshipped/teacher-cpu-7scenes-mini-q5-from-synthetic-lr.pt \
+    --data data/7scenes-mini --split train --out runs/eval-teacher-cpu-mini-q5-from-synthetic-lr-train
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5-lr.pt --data data/7scenes-mini \
+    --split train --out runs/eval-teacher-cpu-mini-q5-lr-train
+#     issue 11: seeds 2 and 3 of step (n)'s TeaMatch twin (one thread beside the runs above), then
+#     the 3-seed report (what the script's own report step gives with SEEDS="1 2 3")
+THREADS=1 SEEDS="2 3" STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base14k-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-14k.pt bash scripts/teamatch_seeds.sh
+R=runs/teamatch-seeds-400-synthetic-train-base14k-lr1e-5
+res=(); for s in 1 2 3; do res+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT"); done
+$I report "${res[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-base14k-lr1e-5
