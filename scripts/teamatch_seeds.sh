@@ -14,6 +14,9 @@
 #   STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh   # what reports/teamatch_cpu.md ran: 70 min beside another run
 #   INIT=... LR=1e-5 TAG=lr1e-5 bash scripts/teamatch_seeds.sh  # another start / learning rate; TAG names the folders
 #   TRAIN_DATA=data/synthetic-train TEST_DATA=data/synthetic-train NAME=synthetic-train INIT=... bash scripts/teamatch_seeds.sh
+#   SEEDS="2 3" REPORT_SEEDS="1 2 3" bash scripts/teamatch_seeds.sh   # add seeds to a finished run: train and
+#                                                    # evaluate seeds 2-3 only, report over all three (REPORT_SEEDS
+#                                                    # defaults to SEEDS, and the report folder is rewritten)
 #   PARALLEL=1 bash scripts/teamatch_seeds.sh        # each seed's two arms side by side, one torch thread each
 #                                                    # (two 1-thread runs on 2 cores beat one 2-thread run after another)
 #
@@ -26,6 +29,7 @@ cd "$(dirname "$0")/.."
 I=${I:-.venv/bin/i2pbench}   # I=... runs another i2pbench (a dry run: I=echo)
 STEPS=${STEPS:-500}
 SEEDS=${SEEDS:-"1 2 3"}
+REPORT_SEEDS=${REPORT_SEEDS:-$SEEDS}   # the seeds the report and the curves cover (their runs must be finished)
 THREADS=${THREADS:-2}
 export OMP_NUM_THREADS=$THREADS   # evaluation takes torch's default thread count from it
 INIT=${INIT:-checkpoints/teacher-cpu-7scenes-mini-q5-11k.pt}
@@ -67,15 +71,23 @@ eval_arm() { evaluate "$1" $R/$1-s$2 $R/eval-$1-s$2; }
 if [ "${PARALLEL:-0}" = 1 ]; then
     [ "$THREADS" = 1 ] || { echo "PARALLEL=1 needs THREADS=1 (two runs of $THREADS threads would share 2 cores)" >&2; exit 2; }
 fi
-results=()
 for seed in $SEEDS; do
     both train_arm $seed
     both eval_arm $seed
+done
+results=()
+for seed in $REPORT_SEEDS; do
+    case " $SEEDS " in *" $seed "*) ;;   # run above; a seed only reported must have been run before
+        *) for m in teacher teamatch; do
+               [ -d "$R/eval-$m-s$seed" ] || { echo "REPORT_SEEDS: $R/eval-$m-s$seed does not exist (run seed $seed first)" >&2; exit 2; }
+           done ;;
+    esac
     results+=(--results "$R/eval-teacher-s$seed:teacher +FT" --results "$R/eval-teamatch-s$seed:TeaMatch +FT")
 done
+first=$(echo $REPORT_SEEDS | cut -d' ' -f1)
 $I report "${results[@]}" --delta-against "teacher +FT" --out $OUT
-$I plot-training --run "$R/teacher-s$(echo $SEEDS | cut -d' ' -f1):teacher +FT" \
-    --run "$R/teamatch-s$(echo $SEEDS | cut -d' ' -f1):TeaMatch +FT" --out $OUT/curves.png --smooth 20
+$I plot-training --run "$R/teacher-s$first:teacher +FT" \
+    --run "$R/teamatch-s$first:TeaMatch +FT" --out $OUT/curves.png --smooth 20
 
 if [ "${ABLATIONS:-0}" = 1 ]; then   # one seed each: loss terms, split strategy, degradations, literal reading
     seed=$(echo $SEEDS | cut -d' ' -f1)

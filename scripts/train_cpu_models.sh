@@ -313,7 +313,7 @@ $I eval --matcher teacher --checkpoint runs/unshipped/teacher-cpu-7scenes-mini-q
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-q5-lr.pt --data data/7scenes-mini \
     --split train --out runs/eval-teacher-cpu-mini-q5-lr-train
 #     issue 11: seeds 2 and 3 of step (n)'s TeaMatch twin (one thread beside the runs above), then
-#     the 3-seed report (what the script's own report step gives with SEEDS="1 2 3")
+#     the 3-seed report (the same command with REPORT_SEEDS="1 2 3" now makes it in one go)
 THREADS=1 SEEDS="2 3" STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
     TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base14k-lr1e-5 \
     INIT=checkpoints/teacher-cpu-synthetic-train-14k.pt bash scripts/teamatch_seeds.sh

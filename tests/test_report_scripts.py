@@ -56,3 +56,26 @@ def test_pnp_inlier_check_registers_exact_matches_and_not_too_few_or_wrong_ones(
     assert not mod.registered(pixels[:3], cloud[:3], pair, target, s)         # fewer than 4: not registered
     wrong = pixels[rng.permutation(len(pixels))]                               # every match an outlier
     assert not mod.registered(wrong, cloud, pair, target, s)
+
+
+def test_teamatch_seeds_reports_the_seeds_named_and_refuses_ones_never_run():
+    """scripts/teamatch_seeds.sh as a dry run (I=echo): REPORT_SEEDS sets the seeds the report covers,
+    and a seed that is only reported must already have both evaluations (else exit 2, naming it)."""
+    import os
+    import subprocess
+
+    env = dict(os.environ, I="echo", THREADS="1", STEPS="987654", SEEDS="2")   # a run folder that does not exist
+
+    def run(**extra):
+        return subprocess.run(["bash", str(ROOT / "scripts" / "teamatch_seeds.sh")], env=dict(env, **extra),
+                              capture_output=True, text=True)
+
+    ok = run()
+    assert ok.returncode == 0, ok.stderr
+    report = [line for line in ok.stdout.splitlines() if line.startswith("report ")]
+    assert len(report) == 1 and "eval-teacher-s2:teacher +FT" in report[0] and "-s1:" not in report[0]
+
+    refused = run(REPORT_SEEDS="1 2")
+    assert refused.returncode == 2
+    assert "runs/teamatch-seeds-987654/eval-teacher-s1 does not exist" in refused.stderr
+    assert not any(line.startswith("report ") for line in refused.stdout.splitlines())
