@@ -320,3 +320,13 @@ THREADS=1 SEEDS="2 3" STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic
 R=runs/teamatch-seeds-400-synthetic-train-base14k-lr1e-5
 res=(); for s in 1 2 3; do res+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT"); done
 $I report "${res[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-base14k-lr1e-5
+#     last, alone on the machine: one 35-minute chunk at two threads (6,182 -> 8,040 run steps, 16,540 in all)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 35 \
+    --out runs/teacher-cpu-synthetic-train-cont --resume
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-16k.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-16k.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-16k
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-16k/occlusion-0.00 --ransac-seeds 5
