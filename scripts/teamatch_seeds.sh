@@ -71,18 +71,18 @@ eval_arm() { evaluate "$1" $R/$1-s$2 $R/eval-$1-s$2; }
 if [ "${PARALLEL:-0}" = 1 ]; then
     [ "$THREADS" = 1 ] || { echo "PARALLEL=1 needs THREADS=1 (two runs of $THREADS threads would share 2 cores)" >&2; exit 2; }
 fi
-for seed in $SEEDS; do
-    both train_arm $seed
-    both eval_arm $seed
-done
 results=()
-for seed in $REPORT_SEEDS; do
-    case " $SEEDS " in *" $seed "*) ;;   # run above; a seed only reported must have been run before
+for seed in $REPORT_SEEDS; do   # checked before any training: a typo here must not cost the hour of training first
+    case " $SEEDS " in *" $seed "*) ;;   # run below; a seed only reported must have been run before
         *) for m in teacher teamatch; do
                [ -d "$R/eval-$m-s$seed" ] || { echo "REPORT_SEEDS: $R/eval-$m-s$seed does not exist (run seed $seed first)" >&2; exit 2; }
            done ;;
     esac
     results+=(--results "$R/eval-teacher-s$seed:teacher +FT" --results "$R/eval-teamatch-s$seed:TeaMatch +FT")
+done
+for seed in $SEEDS; do
+    both train_arm $seed
+    both eval_arm $seed
 done
 first=$(echo $REPORT_SEEDS | cut -d' ' -f1)
 $I report "${results[@]}" --delta-against "teacher +FT" --out $OUT

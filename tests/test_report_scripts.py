@@ -78,4 +78,4 @@ def test_teamatch_seeds_reports_the_seeds_named_and_refuses_ones_never_run():
     refused = run(REPORT_SEEDS="1 2")
     assert refused.returncode == 2
     assert "runs/teamatch-seeds-987654/eval-teacher-s1 does not exist" in refused.stderr
-    assert not any(line.startswith("report ") for line in refused.stdout.splitlines())
+    assert refused.stdout == ""   # refused before anything is trained
