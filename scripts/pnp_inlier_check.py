@@ -31,6 +31,7 @@ from i2pbench.evaluate import evaluate_pair
 from i2pbench.loader import PreparedPairs
 from i2pbench.metrics import correspondence_residuals_m
 from i2pbench.predict import load_prediction
+from i2pbench.results_schema import headline_mean
 from i2pbench.types import Correspondences
 from scaling_table import eval_summary
 
@@ -69,10 +70,12 @@ def check(run: Path) -> dict:
             hits[name].append((meta["scene"], registered(corr.pixels[keep], corr.points[keep], pair, target, s)))
     out = {}
     for name, rows in hits.items():
-        scenes = sorted({sc for sc, _ in rows})
-        per_scene = [np.mean([ok for sc, ok in rows if sc == scene]) for scene in scenes]
-        out[name] = {"pairs": len(rows), "rr_pairs": 100.0 * np.mean([ok for _, ok in rows]) if rows else float("nan"),
-                     "rr_scenes": 100.0 * np.mean(per_scene) if per_scene else float("nan")}
+        counts = {sc: sum(1 for s_, _ in rows if s_ == sc) for sc, _ in rows}
+        rr = {sc: float(np.mean([ok for s_, ok in rows if s_ == sc])) for sc in counts}
+        # the results' own headline rule (results_schema.headline_mean), both ways
+        out[name] = {"pairs": len(rows),
+                     "rr_pairs": 100.0 * headline_mean(rr, counts, "mean-over-pairs") if rows else float("nan"),
+                     "rr_scenes": 100.0 * headline_mean(rr, counts, "mean-over-scenes") if rows else float("nan")}
     return out
 
 
