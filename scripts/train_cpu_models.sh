@@ -330,3 +330,69 @@ $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-16k.pt --data data/synthetic-train \
     --out runs/eval-teacher-cpu-synthetic-train-16k
 $I evaluate --run runs/eval-teacher-cpu-synthetic-train-16k/occlusion-0.00 --ransac-seeds 5
+# (p) 2026-12-18, ninth session, an AMX Xeon, data/ and runs/ of (o) still there (issue 10):
+#     the synthetic run resumed at two threads for 82 steps (8,040 -> 8,122 run steps), stopped with
+#     SIGINT and resumed at one thread for a 105-minute chunk, beside a long learning-rate drop of
+#     the shipped -16k weights: 1e-5 for 2,267 steps (stopped with SIGINT once training fine recall
+#     had flattened), snapshots every 400 steps evaluated as they came (one thread each)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 100 \
+    --out runs/teacher-cpu-synthetic-train-cont --resume   # SIGINT after 82 steps, to split the cores
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 105 \
+    --out runs/teacher-cpu-synthetic-train-cont --resume
+$I train teacher --out runs/teacher-cpu-synthetic-train-16k-longdrop --data data/synthetic-train --preset cpu \
+    --init checkpoints/teacher-cpu-synthetic-train-16k.pt --max-steps 4000 --threads 1 --workers 0 --val-pairs 0 \
+    --param photometric=0.5 --lr 1e-5 --precision bf16 --seed 1 --snapshot-every 400 --time-budget 105   # SIGINT at 2,267
+for st in 000400 001200 002000; do
+    $I eval --matcher teacher --checkpoint runs/teacher-cpu-synthetic-train-16k-longdrop/snapshots/model-step$st.pt \
+        --data data/synthetic-train --out runs/scaling/longdrop/step-$st
+    $I evaluate --run runs/scaling/longdrop/step-$st/occlusion-0.00 --ransac-seeds 5
+done
+$I eval --matcher teacher --checkpoint runs/teacher-cpu-synthetic-train-16k-longdrop/snapshots/model-step002000.pt \
+    --data data/synthetic-train --out runs/scaling/longdrop/step-002000 --occlusion $OCC
+#     inference options on the validation split (72 pairs), the 400-step snapshot: more points
+#     (max_points 24,000 and every point) and fine matching on every pixel (fine_stride=1, new)
+C=runs/teacher-cpu-synthetic-train-16k-longdrop/snapshots/model-step000400.pt
+for arm in mp8000:max_points=8000 mp24000:max_points=24000 mp0:max_points=0 fs1-mp8000:fine_stride=1; do
+    name=${arm%%:*} opt=${arm#*:}
+    $I eval --matcher teacher --checkpoint $C --param $opt --data data/synthetic-train --split val \
+        --out runs/maxpts/val-ld400-$name
+    $I evaluate --run runs/maxpts/val-ld400-$name/occlusion-0.00 --ransac-seeds 5
+done
+$I eval --matcher teacher --checkpoint $C --param max_points=24000 --data data/synthetic-train \
+    --out runs/maxpts/ld400-mp24000
+$I evaluate --run runs/maxpts/ld400-mp24000/occlusion-0.00 --ransac-seeds 5
+$I evaluate --run runs/scaling/longdrop/step-000400/occlusion-0.00 --solver pycolmap
+#     the 2,000-step snapshot (the last before the stop) exported as float16 and evaluated (not shipped: -19k-lr below is better)
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-16k-longdrop/snapshots/model-step002000.pt \
+    runs/unshipped/teacher-cpu-synthetic-train-16k-lr.pt
+$I eval --matcher teacher --checkpoint runs/unshipped/teacher-cpu-synthetic-train-16k-lr.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-16k-lr
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-16k-lr/occlusion-0.00 --ransac-seeds 5
+$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-16k-lr/occlusion-0.00
+#     the base at the end of its chunk (19,746 steps) shipped as -19k, then the usual drop (400
+#     steps at 1e-5, seed 1), alone at two threads; both evaluated
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-19k.pt
+$I train teacher --out runs/teacher-cpu-synthetic-train-19k-lr1e-5 --data data/synthetic-train --preset cpu \
+    --init checkpoints/teacher-cpu-synthetic-train-19k.pt --max-steps 400 --threads 2 --workers 0 --val-pairs 0 \
+    --param photometric=0.5 --lr 1e-5 --precision bf16 --seed 1
+for arm in 19k:checkpoints/teacher-cpu-synthetic-train-19k.pt 19k-lr1e-5:runs/teacher-cpu-synthetic-train-19k-lr1e-5/model.pt; do
+    name=${arm%%:*} ckpt=${arm#*:}
+    $I eval --matcher teacher --checkpoint $ckpt --data data/synthetic-train --out runs/eval-teacher-cpu-synthetic-train-$name
+    $I evaluate --run runs/eval-teacher-cpu-synthetic-train-$name/occlusion-0.00 --ransac-seeds 5
+done
+$I eval --matcher teacher --checkpoint runs/teacher-cpu-synthetic-train-19k-lr1e-5/model.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-19k-lr1e-5 --occlusion $OCC
+#     the drop's export shipped as -19k-lr (the best synthetic teacher) and evaluated; what limits
+#     RR: the consensus of the ground-truth and the estimated pose
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-19k-lr1e-5/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-19k-lr.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-19k-lr.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-19k-lr
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00 --ransac-seeds 5
+$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00
+$P scripts/pnp_inlier_check.py --consensus runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00

@@ -56,6 +56,14 @@ def test_pnp_inlier_check_registers_exact_matches_and_not_too_few_or_wrong_ones(
     assert not mod.registered(pixels[:3], cloud[:3], pair, target, s)         # fewer than 4: not registered
     wrong = pixels[rng.permutation(len(pixels))]                               # every match an outlier
     assert not mod.registered(wrong, cloud, pair, target, s)
+    # consensus: the true pose explains every exact match; a pose 10 cm off along x explains fewer
+    assert mod.consensus(pixels, cloud, intr, cam_from_cloud, 8.0) == len(cloud)
+    shifted = cam_from_cloud.copy()
+    shifted[0, 3] += 0.1
+    assert mod.consensus(pixels, cloud, intr, shifted, 8.0) < len(cloud)
+    behind = cam_from_cloud.copy()
+    behind[2, 3] -= 10.0                                                       # every point behind the camera
+    assert mod.consensus(pixels, cloud, intr, behind, 1e9) == 0
 
 
 def test_teamatch_seeds_reports_the_seeds_named_and_refuses_ones_never_run():

@@ -202,13 +202,18 @@ def test_training_log_gains_columns_for_terms_that_appear_later(tmp_path):
     assert [r["step"] for r in rows] == [1, 2] and rows[1]["teach"] == 0.3 and np.isnan(rows[0]["teach"])
 
 
-def test_bf16_image_backbone_is_an_opt_in_approximation(matr_fixture, tmp_path):
+def _fixture_model_and_input(matr_fixture, tmp_path):
+    """The reference fixture's model (loaded as an official checkpoint), its prepared input and the
+    matching options the fixture tests use (k 5 / 0.85, fine k 2 / 0.5)."""
     sd, inp, out = matr_fixture
     path = tmp_path / "official.pth"
     torch.save({"model": sd}, path)
     model, _ = load_checkpoint(path, "fixture")
-    x = _fixture_input(inp, out)
-    opt = dict(coarse_k=5, coarse_threshold=0.85, fine_k=2, fine_threshold=0.5)
+    return model, _fixture_input(inp, out), dict(coarse_k=5, coarse_threshold=0.85, fine_k=2, fine_threshold=0.5)
+
+
+def test_bf16_image_backbone_is_an_opt_in_approximation(matr_fixture, tmp_path):
+    model, x, opt = _fixture_model_and_input(matr_fixture, tmp_path)
     fp = match_input(model, x, **opt)
     bf = match_input(model, x, **opt, image_precision="bf16")
     pairs = lambda r: {tuple(p) for p in r["patch_pairs"]}
@@ -220,6 +225,23 @@ def test_bf16_image_backbone_is_an_opt_in_approximation(matr_fixture, tmp_path):
     assert not (shared_c == 1 and shared_f == 1 and np.array_equal(fp["scores"], bf["scores"]))
     with pytest.raises(ValueError, match="fp32 or bf16"):
         match_input(model, x, image_precision="fp16")
+
+
+def test_fine_stride_one_matches_on_every_pixel_and_keeps_the_coarse_pairs(matr_fixture, tmp_path):
+    from i2pbench_matchers.matr.teacher import TeacherParams
+
+    model, x, opt = _fixture_model_and_input(matr_fixture, tmp_path)
+    ref = match_input(model, x, **opt)
+    explicit = match_input(model, x, **opt, fine_stride=2)
+    every = match_input(model, x, **opt, fine_stride=1)
+    for k in ("pixels_xy", "point_indices", "scores", "patch_pairs"):
+        assert np.array_equal(ref[k], explicit[k])           # 2 is the reference, the default
+    assert np.array_equal(ref["patch_pairs"], every["patch_pairs"])   # the coarse level is untouched
+    assert (ref["pixels_xy"] % 2 == 0).all()                 # fixture at 480x640: model pixels = image pixels
+    odd = (every["pixels_xy"] % 2 != 0).any(1)
+    assert odd.any() and (~odd).any()                        # the odd rows / columns now compete too
+    with pytest.raises(ValueError, match="fine_stride must be 1 or 2"):
+        TeacherParams(fine_stride=3)
 
 
 def test_time_budget_stops_cleanly_and_resume_finishes(tiny_synthetic, tmp_path):

@@ -39,12 +39,16 @@ class TeacherParams:
     fine_k: int | None = field(default=None, metadata={"help": "fine mutual top-k"})
     fine_threshold: float | None = field(default=None, metadata={"help": "fine similarity threshold"})
     max_points: int | None = field(default=None, metadata={"help": "cloud subsample (default: max_points_test)"})
+    fine_stride: int = field(default=2, metadata={"help": "fine matching on every Nth pixel of the model image: "
+                                                         "2 (reference) or 1 (every pixel)"})
     depth_mask: bool = field(default=True, metadata={"help": "drop image patches without query depth (reference)"})
     precision: str = field(default="fp32", metadata={"help": "fp32 (reference) or bf16 image backbone"})
 
     def __post_init__(self):
         if self.precision not in ("fp32", "bf16"):
             raise ValueError(f"precision must be fp32 or bf16, got {self.precision!r}")
+        if self.fine_stride not in (1, 2):
+            raise ValueError(f"fine_stride must be 1 or 2, got {self.fine_stride!r}")
 
 
 def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tuple[MATR, dict]:
@@ -70,9 +74,12 @@ def load_checkpoint(path, preset_name: str = "paper", device: str = "cpu") -> tu
 @torch.no_grad()
 def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int | None = None,
                 coarse_threshold: float | None = None, fine_k: int | None = None,
-                fine_threshold: float | None = None, image_precision: str = "fp32") -> dict[str, np.ndarray]:
+                fine_threshold: float | None = None, image_precision: str = "fp32",
+                fine_stride: int = 2) -> dict[str, np.ndarray]:
     """Coarse-to-fine matching of one prepared input (PROTOCOL.md section 6); ``image_precision``
     as in :meth:`MATR.encode` (``bf16`` is an opt-in approximation, not the reference).
+    ``fine_stride``: the patch pixels fine matching compares, every second row and column (2, the
+    reference) or every pixel (1: four times the candidates, a grid twice as fine; not the reference).
 
     Returns:
         ``pixels_xy`` (K, 2) full-resolution (x, y), ``point_indices`` (K,) into ``inp.points[0]``,
@@ -83,7 +90,7 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
     b = inp.to_torch(device)
     h, w = inp.image.shape
     # patches sample every second pixel, so the fine map is only needed there (exact, faster)
-    stride = 2 if h % 2 == 0 and w % 2 == 0 else 1
+    stride = fine_stride if h % fine_stride == 0 and w % fine_stride == 0 else 1
     f = model.encode(b["image"], b["feats"], b["points"], b["neighbors"], b["subsampling"], b["upsampling"], stride,
                      image_precision)
     pick = lambda v, default: default if v is None else v  # noqa: E731  (0 is a valid threshold)
@@ -95,7 +102,8 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
     offsets = [0, sizes[0], sizes[0] + sizes[1]]
     levels = torch.bucketize(img_node, torch.tensor(offsets[1:], device=img_node.device), right=True)
     wf = w // stride   # fine-map width; pixel (r, c) of the image is entry (r / s) * wf + c / s
-    pix = [((p // w) // stride * wf + (p % w) // stride).to(device) for p in image_patch_pixels(h, w, cfg.grid_hw)]
+    pix = [((p // w) // stride * wf + (p % w) // stride).to(device)
+           for p in image_patch_pixels(h, w, cfg.grid_hw, stride=stride)]
     img_idx, pcd_idx, scores = fine_matching(f["img_feats_f"], f["pcd_feats_f"], img_node, pcd_node, levels, offsets,
                                              pix, b["pcd_knn_indices"], b["pcd_knn_mask"], pick(fine_k, cfg.fine_k),
                                              pick(fine_threshold, cfg.fine_threshold))
@@ -116,6 +124,9 @@ class TeacherMatcher(Matcher):
         neighbor_limits: ``a,b,c,d`` override (default: the checkpoint's, else the preset's).
         coarse_k, coarse_threshold, fine_k, fine_threshold: override the configuration's.
         max_points: cloud subsample for the model (default: the configuration's ``max_points_test``).
+        fine_stride: 2 (default, the reference: fine matching on every second row and column of the
+            model image) or 1 (every pixel; for the ``cpu`` preset's half-resolution image that is the
+            reference's 2-pixel grid at 480x640 instead of a 4-pixel one). Not the reference's.
         depth_mask: mask image patches without query depth, as the reference (default true).
         precision: ``fp32`` (default: the reference's arithmetic) or ``bf16``: image backbone in
             bfloat16 autocast, several times faster on CPUs with AMX; an approximation (see
@@ -158,6 +169,7 @@ class TeacherMatcher(Matcher):
         self.max_points = int(self.model.cfg.max_points_test if p.max_points is None else p.max_points)
         self.depth_mask = p.depth_mask
         self.precision = p.precision
+        self.fine_stride = p.fine_stride
 
     @classmethod
     def example_params(cls, workdir) -> dict:
@@ -183,7 +195,8 @@ class TeacherMatcher(Matcher):
         p = self.opts
         opt = {k: getattr(p, k) for k in ("coarse_k", "coarse_threshold", "fine_k", "fine_threshold")
                if getattr(p, k) is not None}
-        out = match_input(self.model, inp, self.device, **opt, image_precision=self.precision)
+        out = match_input(self.model, inp, self.device, **opt, image_precision=self.precision,
+                          fine_stride=self.fine_stride)
         return Correspondences(out["pixels_xy"], pts[out["point_indices"]], out["scores"],
                                {"patch_pairs": out["patch_pairs"], "pcd_nodes": out["pcd_nodes"]})
 
