@@ -396,3 +396,9 @@ $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-1
 $I evaluate --run runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00 --ransac-seeds 5
 $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00
 $P scripts/pnp_inlier_check.py --consensus runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00
+#     last, alone on the machine: one 22-minute chunk at two threads (11,246 -> 12,283 run steps,
+#     20,783 in all; not evaluated, not shipped: the next session resumes this folder or starts from -19k)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 22 \
+    --out runs/teacher-cpu-synthetic-train-cont --resume
