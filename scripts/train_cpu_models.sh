@@ -225,10 +225,15 @@ $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/tea
 # (m) 2026-12-18, sixth session, back on an AMX Xeon (bf16 native; render 3.2 frames/s, 30.0 min
 #     render + prepare): the same continuation in bf16, 80 minutes; its last snapshot is shipped as
 #     the new base, so that the next session starts from it even if runs/ is lost again
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 80 \
-    --out runs/teacher-cpu-synthetic-train-cont
+#     the long synthetic run of (m) to (p), one command: synthetic_cont THREADS MINUTES [--resume]
+#     (a resumed run keeps its own lr, seed and schedule; threads and the time budget are per chunk)
+synthetic_cont() {
+    $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
+        --max-steps 20000 --threads "$1" --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+        --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget "$2" \
+        --out runs/teacher-cpu-synthetic-train-cont "${@:3}"
+}
+synthetic_cont 2 80
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
     checkpoints/teacher-cpu-synthetic-train-11k.pt
 #     then the learning-rate drop, teacher and TeaMatch side by side (one thread each), with their
@@ -255,10 +260,7 @@ $I evaluate --run runs/eval-teacher-cpu-synthetic-train-lr/occlusion-0.00 --rans
 #     the same run resumed for 88 minutes at one thread, beside issue 11's TeaMatch ablations
 #     (scripts/teamatch_seeds.sh with ABLATIONS=1, at the other thread), 3,148 more steps
 #     (14,598 in all), shipped as the next base
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 88 \
-    --out runs/teacher-cpu-synthetic-train-cont --resume
+synthetic_cont 1 88 --resume
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
     checkpoints/teacher-cpu-synthetic-train-14k.pt
 #     then the learning-rate drop, teacher and TeaMatch one after the other (one thread, the
@@ -276,10 +278,7 @@ $P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/te
 #     each: the same real start (the q5 teacher at 10,986 steps), the same q5 recipe and seed, 1,500
 #     real steps, with and without the 14,998-step synthetic training in between (-14k-lr is that
 #     start continued on synthetic-train; its zero-shot 7scenes-mini test IR is 0.6 %)
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 85 \
-    --out runs/teacher-cpu-synthetic-train-cont --resume   # SIGINT after 84 steps; next session: --resume again
+synthetic_cont 1 85 --resume   # SIGINT after 84 steps; next session: --resume again
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-14k-lr.pt --data data/7scenes-mini \
     --out runs/eval-synthetic-14k-lr-on-mini
 for arm in from-synthetic:checkpoints/teacher-cpu-synthetic-train-14k-lr.pt \
@@ -321,10 +320,7 @@ R=runs/teamatch-seeds-400-synthetic-train-base14k-lr1e-5
 res=(); for s in 1 2 3; do res+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT"); done
 $I report "${res[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-base14k-lr1e-5
 #     last, alone on the machine: one 35-minute chunk at two threads (6,182 -> 8,040 run steps, 16,540 in all)
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 35 \
-    --out runs/teacher-cpu-synthetic-train-cont --resume
+synthetic_cont 2 35 --resume
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
     checkpoints/teacher-cpu-synthetic-train-16k.pt
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-16k.pt --data data/synthetic-train \
@@ -335,14 +331,8 @@ $I evaluate --run runs/eval-teacher-cpu-synthetic-train-16k/occlusion-0.00 --ran
 #     SIGINT and resumed at one thread for a 105-minute chunk, beside a long learning-rate drop of
 #     the shipped -16k weights: 1e-5 for 2,267 steps (stopped with SIGINT once training fine recall
 #     had flattened), snapshots every 400 steps evaluated as they came (one thread each)
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 100 \
-    --out runs/teacher-cpu-synthetic-train-cont --resume   # SIGINT after 82 steps, to split the cores
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 1 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 105 \
-    --out runs/teacher-cpu-synthetic-train-cont --resume
+synthetic_cont 2 100 --resume   # SIGINT after 82 steps, to split the cores
+synthetic_cont 1 105 --resume
 $I train teacher --out runs/teacher-cpu-synthetic-train-16k-longdrop --data data/synthetic-train --preset cpu \
     --init checkpoints/teacher-cpu-synthetic-train-16k.pt --max-steps 4000 --threads 1 --workers 0 --val-pairs 0 \
     --param photometric=0.5 --lr 1e-5 --precision bf16 --seed 1 --snapshot-every 400 --time-budget 105   # SIGINT at 2,267
@@ -398,7 +388,4 @@ $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-s
 $P scripts/pnp_inlier_check.py --consensus runs/eval-teacher-cpu-synthetic-train-19k-lr/occlusion-0.00
 #     last, alone on the machine: one 22-minute chunk at two threads (11,246 -> 12,283 run steps,
 #     20,783 in all; not evaluated, not shipped: the next session resumes this folder or starts from -19k)
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train.pt \
-    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
-    --lr 8.9e-5 --warmup-steps 200 --seed 2 --snapshot-every 500 --time-budget 22 \
-    --out runs/teacher-cpu-synthetic-train-cont --resume
+synthetic_cont 2 22 --resume
