@@ -389,3 +389,25 @@ $P scripts/pnp_inlier_check.py --consensus runs/eval-teacher-cpu-synthetic-train
 #     last, alone on the machine: one 22-minute chunk at two threads (11,246 -> 12,283 run steps,
 #     20,783 in all; not evaluated, not shipped: the next session resumes this folder or starts from -19k)
 synthetic_cont 2 22 --resume
+# (q) 2026-12-18, tenth session, a fresh AMD EPYC (AVX2 only: no avx512_bf16 / amx_bf16), no data/ or
+#     runs/ left: synthetic-train rendered and prepared again (942 s render = 5.1 frames/s, 201 s
+#     prepare; same 1,258 / 72 / 111 pairs), so the run folder of (p) was gone and the base continued
+#     from the shipped -19k (fresh Adam moments, hence the warm-up; the 1,037 steps of (p)'s last chunk
+#     lost). fp32, not bf16: here bf16 autocast is emulated, 10.89 s per step against 0.81 s in fp32
+#     (`$P -m i2pbench_matchers.matr.bench train-step --preset cpu --data data/synthetic-train --threads 2 --repeats 7 --precision fp32|bf16`).
+#     Alone at two threads (median step 1.15 s), SIGINT after 3,503 steps (23,249 in all), shipped as -23k
+$I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-19k.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision fp32 --param photometric=0.5 \
+    --lr 7.6e-5 --warmup-steps 200 --seed 3 --snapshot-every 500 --time-budget 90 \
+    --out runs/teacher-cpu-synthetic-train-cont2   # SIGINT at run step 3,503; continue with --resume
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-23k.pt
+#     then the learning-rate drop, teacher and TeaMatch side by side (one thread each, fp32), with their
+#     occlusion sweeps and the comparison report, both shipped; the demo's pair from here on
+PARALLEL=1 THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=fp32 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base23k-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-23k.pt bash scripts/teamatch_seeds.sh
+R=runs/teamatch-seeds-400-synthetic-train-base23k-lr1e-5
+$P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-23k-lr.pt
+$P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-23k-ft.pt
