@@ -237,13 +237,18 @@ synthetic_cont 2 80
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont/model.pt \
     checkpoints/teacher-cpu-synthetic-train-11k.pt
 #     then the learning-rate drop, teacher and TeaMatch side by side (one thread each), with their
-#     occlusion sweeps and the comparison report, and both shipped
-PARALLEL=1 THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
-    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base-lr1e-5 \
-    INIT=checkpoints/teacher-cpu-synthetic-train-11k.pt bash scripts/teamatch_seeds.sh
-R=runs/teamatch-seeds-400-synthetic-train-base-lr1e-5
-$P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-11k-lr.pt
-$P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-11k-ft.pt
+#     occlusion sweeps and the comparison report, and both shipped; as a function, since (q) does
+#     the same: drop_twin PRECISION TAG INIT TEACHER_FILE TEAMATCH_FILE (400 steps at 1e-5, seed 1;
+#     sets R to the script's run folder)
+drop_twin() {
+    PARALLEL=1 THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=$1 TRAIN_DATA=data/synthetic-train \
+        TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=$2 INIT=$3 bash scripts/teamatch_seeds.sh
+    R=runs/teamatch-seeds-400-synthetic-train-$2
+    $P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt "$4"
+    $P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt "$5"
+}
+drop_twin bf16 base-lr1e-5 checkpoints/teacher-cpu-synthetic-train-11k.pt \
+    checkpoints/teacher-cpu-synthetic-train-11k-lr.pt checkpoints/teamatch-cpu-synthetic-train-11k-ft.pt
 for f in teacher-cpu-synthetic-train-11k teacher-cpu-synthetic-train-11k-lr; do
     $I eval --matcher teacher --checkpoint checkpoints/$f.pt --data data/synthetic-train --out runs/eval-$f
 done
@@ -395,7 +400,7 @@ synthetic_cont 2 22 --resume
 #     from the shipped -19k (fresh Adam moments, hence the warm-up; the 1,037 steps of (p)'s last chunk
 #     lost). fp32, not bf16: here bf16 autocast is emulated, 10.89 s per step against 0.81 s in fp32
 #     (`$P -m i2pbench_matchers.matr.bench train-step --preset cpu --data data/synthetic-train --threads 2 --repeats 7 --precision fp32|bf16`).
-#     Alone at two threads (median step 1.15 s), SIGINT after 3,503 steps (23,249 in all), shipped as -23k
+#     Alone at two threads (median step 1.16 s), SIGINT after 3,503 steps (23,249 in all), shipped as -23k
 $I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
 $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-19k.pt \
     --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision fp32 --param photometric=0.5 \
@@ -405,9 +410,11 @@ $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2
     checkpoints/teacher-cpu-synthetic-train-23k.pt
 #     then the learning-rate drop, teacher and TeaMatch side by side (one thread each, fp32), with their
 #     occlusion sweeps and the comparison report, both shipped; the demo's pair from here on
-PARALLEL=1 THREADS=1 SEEDS=1 STEPS=400 LR=1e-5 PRECISION=fp32 TRAIN_DATA=data/synthetic-train \
-    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base23k-lr1e-5 \
-    INIT=checkpoints/teacher-cpu-synthetic-train-23k.pt bash scripts/teamatch_seeds.sh
-R=runs/teamatch-seeds-400-synthetic-train-base23k-lr1e-5
-$P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt checkpoints/teacher-cpu-synthetic-train-23k-lr.pt
-$P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt checkpoints/teamatch-cpu-synthetic-train-23k-ft.pt
+drop_twin fp32 base23k-lr1e-5 checkpoints/teacher-cpu-synthetic-train-23k.pt \
+    checkpoints/teacher-cpu-synthetic-train-23k-lr.pt checkpoints/teamatch-cpu-synthetic-train-23k-ft.pt
+#     the shipped drop evaluated (the script above swept the float32 export), the demo re-timed on a clean clone
+#     (`/usr/bin/time bash scripts/demo.sh`: 7 min 39 s) with this pair
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-23k-lr.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-23k-lr
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00 --ransac-seeds 5
+$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00
