@@ -418,3 +418,11 @@ $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-2
     --out runs/eval-teacher-cpu-synthetic-train-23k-lr
 $I evaluate --run runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00 --ransac-seeds 5
 $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00
+#     last, alone: the base resumed for one 17-minute chunk (3,503 -> 4,307 run steps, 24,053 in all,
+#     9.71 CPU h; median step 1.23 s), shipped as -24k, the next start (not evaluated: no time left)
+$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-19k.pt \
+    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision fp32 --param photometric=0.5 \
+    --lr 7.6e-5 --warmup-steps 200 --seed 3 --snapshot-every 500 --time-budget 17 \
+    --out runs/teacher-cpu-synthetic-train-cont2 --resume
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-24k.pt
