@@ -402,10 +402,14 @@ synthetic_cont 2 22 --resume
 #     (`$P -m i2pbench_matchers.matr.bench train-step --preset cpu --data data/synthetic-train --threads 2 --repeats 7 --precision fp32|bf16`).
 #     Alone at two threads (median step 1.16 s), SIGINT after 3,503 steps (23,249 in all), shipped as -23k
 $I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-19k.pt \
-    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision fp32 --param photometric=0.5 \
-    --lr 7.6e-5 --warmup-steps 200 --seed 3 --snapshot-every 500 --time-budget 90 \
-    --out runs/teacher-cpu-synthetic-train-cont2   # SIGINT at run step 3,503; continue with --resume
+#     the run of (q), one command per chunk: synthetic_cont2 MINUTES [--resume] (two threads, fp32)
+synthetic_cont2() {
+    $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-19k.pt \
+        --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision fp32 --param photometric=0.5 \
+        --lr 7.6e-5 --warmup-steps 200 --seed 3 --snapshot-every 500 --time-budget "$1" \
+        --out runs/teacher-cpu-synthetic-train-cont2 "${@:2}"
+}
+synthetic_cont2 90   # SIGINT at run step 3,503; continue with --resume
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
     checkpoints/teacher-cpu-synthetic-train-23k.pt
 #     then the learning-rate drop, teacher and TeaMatch side by side (one thread each, fp32), with their
@@ -420,9 +424,6 @@ $I evaluate --run runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00 --
 $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00
 #     last, alone: the base resumed for one 17-minute chunk (3,503 -> 4,307 run steps, 24,053 in all,
 #     9.71 CPU h; median step 1.23 s), shipped as -24k, the next start (not evaluated: no time left)
-$I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-19k.pt \
-    --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision fp32 --param photometric=0.5 \
-    --lr 7.6e-5 --warmup-steps 200 --seed 3 --snapshot-every 500 --time-budget 17 \
-    --out runs/teacher-cpu-synthetic-train-cont2 --resume
+synthetic_cont2 17 --resume
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
     checkpoints/teacher-cpu-synthetic-train-24k.pt
