@@ -427,3 +427,16 @@ $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-s
 synthetic_cont2 17 --resume
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
     checkpoints/teacher-cpu-synthetic-train-24k.pt
+# (r) 2026-12-19, eleventh session, the same AMD EPYC kind (AVX2 only, fp32), data/ and the run
+#     folder of (q) still there: the base resumed for one 80-minute chunk alone at two threads
+#     (4,307 -> 7,939 run steps, 27,685 in all, 11.04 CPU h; median step 1.22 s), shipped as -27k
+synthetic_cont2 80 --resume
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-27k.pt
+#     then the drop with its TeaMatch twin, as in (q), both shipped, and the teacher's shipped file evaluated
+drop_twin fp32 base27k-lr1e-5 checkpoints/teacher-cpu-synthetic-train-27k.pt \
+    checkpoints/teacher-cpu-synthetic-train-27k-lr.pt checkpoints/teamatch-cpu-synthetic-train-27k-ft.pt
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-27k-lr.pt --data data/synthetic-train \
+    --out runs/eval-teacher-cpu-synthetic-train-27k-lr
+$I evaluate --run runs/eval-teacher-cpu-synthetic-train-27k-lr/occlusion-0.00 --ransac-seeds 5
+$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-27k-lr/occlusion-0.00
