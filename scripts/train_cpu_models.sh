@@ -433,10 +433,27 @@ $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2
 synthetic_cont2 80 --resume
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2/model.pt \
     checkpoints/teacher-cpu-synthetic-train-27k.pt
-#     then the drop with its TeaMatch twin, as in (q), both shipped, and the teacher's shipped file evaluated
+#     then the drop with its TeaMatch twin, as in (q), both shipped, and the teacher's shipped file evaluated.
+#     The session was cut off during the drop's evaluations; the drop ran again from the start in the
+#     twelfth session (2026-12-19, an AMX Xeon, a fresh machine: no data/ or runs/ left, so synthetic-train
+#     rendered and prepared again, 1,018 s render = 4.7 frames/s, 194 s prepare, the same 1,258 / 72 / 111
+#     pairs), still fp32 as the 23k drop, for a like-for-like comparison
+$I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
 drop_twin fp32 base27k-lr1e-5 checkpoints/teacher-cpu-synthetic-train-27k.pt \
     checkpoints/teacher-cpu-synthetic-train-27k-lr.pt checkpoints/teamatch-cpu-synthetic-train-27k-ft.pt
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-27k-lr.pt --data data/synthetic-train \
     --out runs/eval-teacher-cpu-synthetic-train-27k-lr
 $I evaluate --run runs/eval-teacher-cpu-synthetic-train-27k-lr/occlusion-0.00 --ransac-seeds 5
 $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-27k-lr/occlusion-0.00
+$I eval --matcher teacher --checkpoint checkpoints/teamatch-cpu-synthetic-train-27k-ft.pt --data data/synthetic-train \
+    --out runs/eval-teamatch-cpu-synthetic-train-27k-ft
+$I evaluate --run runs/eval-teamatch-cpu-synthetic-train-27k-ft/occlusion-0.00 --ransac-seeds 5
+R=runs/teamatch-seeds-400-synthetic-train-base27k-lr1e-5
+for m in teacher teamatch; do $I evaluate --run $R/eval-$m-s1/occlusion-0.00 --ransac-seeds 5; done
+$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teamatch-cpu-synthetic-train-27k-ft/occlusion-0.00 \
+    $R/eval-teamatch-s1/occlusion-0.00 $R/eval-teacher-s1/occlusion-0.00
+#     seeds 2 and 3 of the twin (same start, steps and learning rate; each seed its own data order),
+#     the report over the three seeds rewritten
+PARALLEL=1 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" STEPS=400 LR=1e-5 PRECISION=fp32 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base27k-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-27k.pt bash scripts/teamatch_seeds.sh
