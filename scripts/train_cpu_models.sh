@@ -247,6 +247,12 @@ drop_twin() {
     $P -m i2pbench_matchers.matr.teacher ship $R/teacher-s1/model.pt "$4"
     $P -m i2pbench_matchers.matr.teacher ship $R/teamatch-s1/model.pt "$5"
 }
+eval_shipped() {  # eval_shipped NAME: checkpoints/NAME.pt on the synthetic-train test split at occlusion 0, then
+                  # RR over 5 PnP input orders and seen / unseen rooms (14-15)
+    $I eval --matcher teacher --checkpoint checkpoints/$1.pt --data data/synthetic-train --out runs/eval-$1
+    $I evaluate --run runs/eval-$1/occlusion-0.00 --ransac-seeds 5
+    $P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-$1/occlusion-0.00
+}
 drop_twin bf16 base-lr1e-5 checkpoints/teacher-cpu-synthetic-train-11k.pt \
     checkpoints/teacher-cpu-synthetic-train-11k-lr.pt checkpoints/teamatch-cpu-synthetic-train-11k-ft.pt
 for f in teacher-cpu-synthetic-train-11k teacher-cpu-synthetic-train-11k-lr; do
@@ -418,10 +424,7 @@ drop_twin fp32 base23k-lr1e-5 checkpoints/teacher-cpu-synthetic-train-23k.pt \
     checkpoints/teacher-cpu-synthetic-train-23k-lr.pt checkpoints/teamatch-cpu-synthetic-train-23k-ft.pt
 #     the shipped drop evaluated (the script above swept the float32 export), the demo re-timed on a clean clone
 #     (`/usr/bin/time bash scripts/demo.sh`: 7 min 39 s) with this pair
-$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-23k-lr.pt --data data/synthetic-train \
-    --out runs/eval-teacher-cpu-synthetic-train-23k-lr
-$I evaluate --run runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00 --ransac-seeds 5
-$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-23k-lr/occlusion-0.00
+eval_shipped teacher-cpu-synthetic-train-23k-lr
 #     last, alone: the base resumed for one 17-minute chunk (3,503 -> 4,307 run steps, 24,053 in all,
 #     9.71 CPU h; median step 1.23 s), shipped as -24k, the next start (not evaluated: no time left)
 synthetic_cont2 17 --resume
@@ -441,19 +444,30 @@ $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont2
 $I prepare synthetic --protocol synthetic-train --out data/synthetic-train --workers 2
 drop_twin fp32 base27k-lr1e-5 checkpoints/teacher-cpu-synthetic-train-27k.pt \
     checkpoints/teacher-cpu-synthetic-train-27k-lr.pt checkpoints/teamatch-cpu-synthetic-train-27k-ft.pt
-$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-27k-lr.pt --data data/synthetic-train \
-    --out runs/eval-teacher-cpu-synthetic-train-27k-lr
-$I evaluate --run runs/eval-teacher-cpu-synthetic-train-27k-lr/occlusion-0.00 --ransac-seeds 5
-$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teacher-cpu-synthetic-train-27k-lr/occlusion-0.00
-$I eval --matcher teacher --checkpoint checkpoints/teamatch-cpu-synthetic-train-27k-ft.pt --data data/synthetic-train \
-    --out runs/eval-teamatch-cpu-synthetic-train-27k-ft
-$I evaluate --run runs/eval-teamatch-cpu-synthetic-train-27k-ft/occlusion-0.00 --ransac-seeds 5
+eval_shipped teacher-cpu-synthetic-train-27k-lr
+eval_shipped teamatch-cpu-synthetic-train-27k-ft
 R=runs/teamatch-seeds-400-synthetic-train-base27k-lr1e-5
 for m in teacher teamatch; do $I evaluate --run $R/eval-$m-s1/occlusion-0.00 --ransac-seeds 5; done
-$P scripts/scene_split_metrics.py --scenes room14,room15 runs/eval-teamatch-cpu-synthetic-train-27k-ft/occlusion-0.00 \
-    $R/eval-teamatch-s1/occlusion-0.00 $R/eval-teacher-s1/occlusion-0.00
+$P scripts/scene_split_metrics.py --scenes room14,room15 $R/eval-teamatch-s1/occlusion-0.00 $R/eval-teacher-s1/occlusion-0.00
 #     seeds 2 and 3 of the twin (same start, steps and learning rate; each seed its own data order),
 #     the report over the three seeds rewritten
 PARALLEL=1 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" STEPS=400 LR=1e-5 PRECISION=fp32 TRAIN_DATA=data/synthetic-train \
     TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base27k-lr1e-5 \
     INIT=checkpoints/teacher-cpu-synthetic-train-27k.pt bash scripts/teamatch_seeds.sh
+#     the demo's card (data/synthetic, 24 test pairs; scripts/demo.sh first): the new pair over 5 PnP
+#     orders, and the previous demo teacher on the same pairs, paired
+for m in teacher teamatch; do $I evaluate --run runs/demo/$m/occlusion-0.00 --ransac-seeds 5; done
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-23k-lr.pt --data data/synthetic \
+    --out runs/demo23k/teacher
+$I evaluate --run runs/demo23k/teacher/occlusion-0.00 --ransac-seeds 5
+$I compare --a runs/demo23k/teacher/occlusion-0.00 --b runs/demo/teacher/occlusion-0.00 --label-a 23k-lr --label-b 27k-lr
+# (s) 2026-12-19, twelfth session, after (r): the base continued from the shipped -27k in a new run (the
+#     run folder of (q)-(r) was gone with the machine: fresh Adam moments, hence the warm-up to the old
+#     run's last rate, 6.7e-5), bf16 (native on this AMX Xeon: 0.84 s against 1.06 s per step in fp32 at
+#     one thread), alone at two threads, one command per chunk: synthetic_cont3 MINUTES [--resume]
+synthetic_cont3() {
+    $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-27k.pt \
+        --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+        --lr 6.7e-5 --warmup-steps 200 --seed 4 --snapshot-every 500 --time-budget "$1" \
+        --out runs/teacher-cpu-synthetic-train-cont3 "${@:2}"
+}
