@@ -471,3 +471,8 @@ synthetic_cont3() {
         --lr 6.7e-5 --warmup-steps 200 --seed 4 --snapshot-every 500 --time-budget "$1" \
         --out runs/teacher-cpu-synthetic-train-cont3 "${@:2}"
 }
+#     one 40-minute chunk (the test suite ran beside it for its first 11 minutes; median step 1.13 s):
+#     1,550 steps, 29,235 in all, 11.71 CPU h of steps; shipped as -29k, the next start (not evaluated)
+synthetic_cont3 40
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont3/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-29k.pt
