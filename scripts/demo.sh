@@ -10,9 +10,9 @@ bash scripts/setup.sh
 I=.venv/bin/i2pbench
 OCC=${OCC:-0.5}   # one occlusion level beside 0 (the figure's second point): 6 min 38 s on a clean clone, set-up included (2026-12-19, an AMX Xeon)
 $I prepare synthetic --out data/synthetic --figures reports/figures "$@"
-$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-27k-lr.pt --data data/synthetic \
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-32k-lr.pt --data data/synthetic \
     --out runs/demo/teacher --occlusion "$OCC"
-$I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-synthetic-train-27k-ft.pt --data data/synthetic \
+$I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-synthetic-train-32k-ft.pt --data data/synthetic \
     --out runs/demo/teamatch --occlusion "$OCC"
 $I report --results runs/demo/teacher:teacher-cpu --results runs/demo/teamatch:teamatch-cpu \
     --delta-against teacher-cpu --out reports/demo

@@ -13,6 +13,7 @@
 #                                                    # another 1-thread run
 #   STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh   # what reports/teamatch_cpu.md ran: 70 min beside another run
 #   INIT=... LR=1e-5 TAG=lr1e-5 bash scripts/teamatch_seeds.sh  # another start / learning rate; TAG names the folders
+#   INIT=scratch TAG=scratch STEPS=3654 bash scripts/teamatch_seeds.sh  # both arms from scratch at equal budget
 #   TRAIN_DATA=data/synthetic-train TEST_DATA=data/synthetic-train NAME=synthetic-train INIT=... bash scripts/teamatch_seeds.sh
 #   SEEDS="2 3" REPORT_SEEDS="1 2 3" bash scripts/teamatch_seeds.sh   # add seeds to a finished run: train and
 #                                                    # evaluate seeds 2-3 only, report over all three (REPORT_SEEDS
@@ -41,8 +42,11 @@ NAME=${NAME:-7scenes-mini}             # report folder: reports/teamatch_cpu/$NA
 SUFFIX=${TAG:+-$TAG}
 R=runs/teamatch-seeds-$STEPS$([ "$NAME" = 7scenes-mini ] || echo "-$NAME")$SUFFIX
 OUT=reports/teamatch_cpu/$NAME-seeds-$STEPS$SUFFIX
-COMMON=(--data "$TRAIN_DATA" --preset cpu --init "$INIT" --max-steps "$STEPS" --threads "$THREADS" --workers 0
+COMMON=(--data "$TRAIN_DATA" --preset cpu --max-steps "$STEPS" --threads "$THREADS" --workers 0
         --val-pairs 0 --param photometric=0.5 --lr "$LR" --precision "$PRECISION")
+FT=" +FT"   # the report's labels: fine-tuned arms, or from scratch (INIT=scratch: both arms start from the
+            # same seeded initial weights, the seed being the arm's training seed)
+if [ "$INIT" = scratch ]; then FT=""; else COMMON+=(--init "$INIT"); fi
 
 train() {  # train MATCHER OUT ARGS...: a fresh run, or the rest of a killed one (a finished one is a no-op)
     local name=$1 out=$2; shift 2
@@ -78,20 +82,20 @@ for seed in $REPORT_SEEDS; do   # checked before any training: a typo here must 
                [ -d "$R/eval-$m-s$seed" ] || { echo "REPORT_SEEDS: $R/eval-$m-s$seed does not exist (run seed $seed first)" >&2; exit 2; }
            done ;;
     esac
-    results+=(--results "$R/eval-teacher-s$seed:teacher +FT" --results "$R/eval-teamatch-s$seed:TeaMatch +FT")
+    results+=(--results "$R/eval-teacher-s$seed:teacher$FT" --results "$R/eval-teamatch-s$seed:TeaMatch$FT")
 done
 for seed in $SEEDS; do
     both train_arm $seed
     both eval_arm $seed
 done
 first=$(echo $REPORT_SEEDS | cut -d' ' -f1)
-$I report "${results[@]}" --delta-against "teacher +FT" --out $OUT
-$I plot-training --run "$R/teacher-s$first:teacher +FT" \
-    --run "$R/teamatch-s$first:TeaMatch +FT" --out $OUT/curves.png --smooth 20
+$I report "${results[@]}" --delta-against "teacher$FT" --out $OUT
+$I plot-training --run "$R/teacher-s$first:teacher$FT" \
+    --run "$R/teamatch-s$first:TeaMatch$FT" --out $OUT/curves.png --smooth 20
 
 if [ "${ABLATIONS:-0}" = 1 ]; then   # one seed each: loss terms, split strategy, degradations, literal reading
     seed=$(echo $SEEDS | cut -d' ' -f1)
-    ab=(--results "$R/eval-teacher-s$seed:teacher +FT" --results "$R/eval-teamatch-s$seed:TeaMatch +FT")
+    ab=(--results "$R/eval-teacher-s$seed:teacher$FT" --results "$R/eval-teamatch-s$seed:TeaMatch$FT")
     for a in losses=corr losses=corr+inlier losses=corr+pose split=none split=random modes=none modes=image \
              modes=geometry modes=context modes=lowrank reading=literal; do
         tag=${a//[=+]/-}
@@ -99,5 +103,5 @@ if [ "${ABLATIONS:-0}" = 1 ]; then   # one seed each: loss terms, split strategy
         evaluate teamatch $R/teamatch-$tag-s$seed $R/eval-teamatch-$tag-s$seed
         ab+=(--results "$R/eval-teamatch-$tag-s$seed:TeaMatch $a")
     done
-    $I report "${ab[@]}" --delta-against "TeaMatch +FT" --out $OUT/ablations
+    $I report "${ab[@]}" --delta-against "TeaMatch$FT" --out $OUT/ablations
 fi

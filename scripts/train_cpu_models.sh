@@ -476,7 +476,7 @@ $I compare --a runs/demo23k/teacher/occlusion-0.00 --b runs/demo/teacher/occlusi
 #     one thread), alone at two threads, one command per chunk: synthetic_cont3 MINUTES [--resume]
 synthetic_cont3() {
     $I train teacher --data data/synthetic-train --preset cpu --init checkpoints/teacher-cpu-synthetic-train-27k.pt \
-        --max-steps 20000 --threads 2 --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
+        --max-steps 20000 --threads "${THREADS:-2}" --workers 0 --val-pairs 0 --precision bf16 --param photometric=0.5 \
         --lr 6.7e-5 --warmup-steps 200 --seed 4 --snapshot-every 500 --time-budget "$1" \
         --out runs/teacher-cpu-synthetic-train-cont3 "${@:2}"
 }
@@ -485,3 +485,23 @@ synthetic_cont3() {
 synthetic_cont3 40
 $P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont3/model.pt \
     checkpoints/teacher-cpu-synthetic-train-29k.pt
+# (t) 2026-12-19, thirteenth session (the same AMX Xeon, data/ and runs/ still there): the base
+#     resumed at one thread (1.4 s per step alone, against 1.13 s at two; the other core ran the
+#     from-scratch comparison below), one 90-minute chunk
+THREADS=1 synthetic_cont3 90 --resume
+#     stopped by its time budget: 3,609 more steps (median 1.48 s), 32,844 in all, 13.21 CPU h of steps;
+#     shipped as -32k, then the usual drop with its twin, in bf16 this time (the from-scratch run
+#     below paused with SIGSTOP meanwhile), both arms shipped and evaluated
+$P -m i2pbench_matchers.matr.teacher ship runs/teacher-cpu-synthetic-train-cont3/model.pt \
+    checkpoints/teacher-cpu-synthetic-train-32k.pt
+drop_twin bf16 base32k-lr1e-5 checkpoints/teacher-cpu-synthetic-train-32k.pt \
+    checkpoints/teacher-cpu-synthetic-train-32k-lr.pt checkpoints/teamatch-cpu-synthetic-train-32k-ft.pt
+eval_shipped teacher-cpu-synthetic-train-32k-lr
+eval_shipped teamatch-cpu-synthetic-train-32k-ft
+#     issue 11, from scratch at equal budget on 7scenes-mini (109 train pairs, the reference pair
+#     rule): both arms from the same seeded initial weights for 3,654 steps, the budget at which the
+#     mini teacher first registered (654 + 3,000 steps: IR 25.6 / RR 47.4 %), bf16, photometric 0.5,
+#     one seed per session at one thread beside the base (a killed run resumes where it stopped)
+$I prepare 7scenes --raw ../shared/data/7scenes-redkitchen --protocol 7scenes-mini --out data/7scenes-mini
+INIT=scratch TAG=scratch STEPS=3654 THREADS=1 SEEDS=1 PRECISION=bf16 TRAIN_DATA=data/7scenes-mini \
+    TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh

@@ -87,3 +87,24 @@ def test_teamatch_seeds_reports_the_seeds_named_and_refuses_ones_never_run():
     assert refused.returncode == 2
     assert "runs/teamatch-seeds-987654/eval-teacher-s1 does not exist" in refused.stderr
     assert refused.stdout == ""   # refused before anything is trained
+
+
+def test_teamatch_seeds_from_scratch_trains_both_arms_without_an_init():
+    """INIT=scratch: neither arm gets --init (both start from the seeded initial weights), and the
+    report's labels drop "+FT"; any other INIT is passed to both arms."""
+    import os
+    import subprocess
+
+    env = dict(os.environ, I="echo", THREADS="1", STEPS="987654", SEEDS="1")
+
+    def lines(**extra):
+        out = subprocess.run(["bash", str(ROOT / "scripts" / "teamatch_seeds.sh")], env=dict(env, **extra),
+                             capture_output=True, text=True, check=True).stdout.splitlines()
+        return [l for l in out if l.startswith("train ")], [l for l in out if l.startswith("report ")][0]
+
+    trains, report = lines(INIT="scratch", TAG="scratch")
+    assert len(trains) == 2 and all("--init" not in t for t in trains)
+    assert "teamatch-seeds-987654-scratch/eval-teamatch-s1:TeaMatch " in report + " " and "+FT" not in report
+    assert report.endswith("--delta-against teacher --out reports/teamatch_cpu/7scenes-mini-seeds-987654-scratch")
+    trains, report = lines(INIT="checkpoints/some.pt")
+    assert all("--init checkpoints/some.pt" in t for t in trains) and "--delta-against teacher +FT" in report
