@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 I=.venv/bin/i2pbench
-OCC=${OCC:-0.5}   # one occlusion level beside 0 (the figure's second point): 6 min 38 s on a clean clone, set-up included (2026-12-19, an AMX Xeon)
+OCC=${OCC:-0.5}   # one occlusion level beside 0 (the figure's second point): 7 min 04 s on a clean clone, set-up included (2026-12-19, an AMX Xeon)
 $I prepare synthetic --out data/synthetic --figures reports/figures "$@"
 $I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-32k-lr.pt --data data/synthetic \
     --out runs/demo/teacher --occlusion "$OCC"

@@ -505,3 +505,21 @@ eval_shipped teamatch-cpu-synthetic-train-32k-ft
 $I prepare 7scenes --raw ../shared/data/7scenes-redkitchen --protocol 7scenes-mini --out data/7scenes-mini
 INIT=scratch TAG=scratch STEPS=3654 THREADS=1 SEEDS=1 PRECISION=bf16 TRAIN_DATA=data/7scenes-mini \
     TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+#     the demo re-timed on a clean clone with the new pair (`/usr/bin/time -v bash scripts/demo.sh`:
+#     7 min 04 s, the from-scratch run paused), and its two runs over 5 PnP orders
+for m in teacher teamatch; do $I evaluate --run runs/demo/$m/occlusion-0.00 --ransac-seeds 5; done
+#     a second drop seed of the 32k twin (is RR >= 50 the seed?), every arm over 5 PnP orders, the
+#     2-seed report rewritten from those and the paired compare (as for the 27k twin in step (r))
+PARALLEL=1 THREADS=1 SEEDS=2 REPORT_SEEDS="1 2" STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base32k-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-32k.pt bash scripts/teamatch_seeds.sh
+R=runs/teamatch-seeds-400-synthetic-train-base32k-lr1e-5
+results=(); pa=(); pb=()
+for s in 1 2; do
+    for m in teacher teamatch; do $I evaluate --run $R/eval-$m-s$s/occlusion-0.00 --ransac-seeds 5; done
+    results+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT")
+    pa+=(--a $R/eval-teacher-s$s/occlusion-0.00); pb+=(--b $R/eval-teamatch-s$s/occlusion-0.00)
+done
+$P scripts/scene_split_metrics.py --scenes room14,room15 $R/eval-teacher-s2/occlusion-0.00 $R/eval-teamatch-s2/occlusion-0.00
+$I report "${results[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-base32k-lr1e-5
+$I compare "${pa[@]}" "${pb[@]}" --label-a teacher --label-b TeaMatch
