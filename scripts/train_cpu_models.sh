@@ -505,6 +505,11 @@ eval_shipped teamatch-cpu-synthetic-train-32k-ft
 $I prepare 7scenes --raw ../shared/data/7scenes-redkitchen --protocol 7scenes-mini --out data/7scenes-mini
 INIT=scratch TAG=scratch STEPS=3654 THREADS=1 SEEDS=1 PRECISION=bf16 TRAIN_DATA=data/7scenes-mini \
     TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+#     (this session: the teacher arm finished, 3,654 steps, 1.30 CPU h, median step 1.27 s, and shipped
+#     as a float16 safety copy; the TeaMatch arm was still training at the session's end: rerun the
+#     command above to go on)
+$P -m i2pbench_matchers.matr.teacher ship runs/teamatch-seeds-3654-scratch/teacher-s1/model.pt \
+    checkpoints/teacher-cpu-7scenes-mini-scratch-s1.pt
 #     the demo re-timed on a clean clone with the new pair (`/usr/bin/time -v bash scripts/demo.sh`:
 #     7 min 04 s, the from-scratch run paused), and its two runs over 5 PnP orders
 for m in teacher teamatch; do $I evaluate --run runs/demo/$m/occlusion-0.00 --ransac-seeds 5; done
