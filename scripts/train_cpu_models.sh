@@ -453,16 +453,20 @@ PARALLEL=1 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" STEPS=400 LR=1e-5 PRECISIO
 #     every arm's occlusion-0 run over 5 PnP orders (seed 1's single order had said RR +9), the seed-1
 #     arms' seen / unseen rooms, and the 3-seed report rewritten from those newest evaluations (the
 #     report reads each run's newest eval-*; so at occlusion 0 its RR is the 5-order mean)
+twin_over_orders() {  # twin_over_orders TAG "SEEDS": each seed's two drop arms (drop_twin's folder for TAG)
+                      # over 5 PnP orders, the report over those seeds rewritten from them, the paired compare
+    local R=runs/teamatch-seeds-400-synthetic-train-$1 results=() pa=() pb=() s m
+    for s in $2; do
+        for m in teacher teamatch; do $I evaluate --run $R/eval-$m-s$s/occlusion-0.00 --ransac-seeds 5; done
+        results+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT")
+        pa+=(--a $R/eval-teacher-s$s/occlusion-0.00); pb+=(--b $R/eval-teamatch-s$s/occlusion-0.00)
+    done
+    $I report "${results[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-$1
+    $I compare "${pa[@]}" "${pb[@]}" --label-a teacher --label-b TeaMatch
+}
 R=runs/teamatch-seeds-400-synthetic-train-base27k-lr1e-5
-results=(); pa=(); pb=()
-for s in 1 2 3; do
-    for m in teacher teamatch; do $I evaluate --run $R/eval-$m-s$s/occlusion-0.00 --ransac-seeds 5; done
-    results+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT")
-    pa+=(--a $R/eval-teacher-s$s/occlusion-0.00); pb+=(--b $R/eval-teamatch-s$s/occlusion-0.00)
-done
 $P scripts/scene_split_metrics.py --scenes room14,room15 $R/eval-teamatch-s1/occlusion-0.00 $R/eval-teacher-s1/occlusion-0.00
-$I report "${results[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-base27k-lr1e-5
-$I compare "${pa[@]}" "${pb[@]}" --label-a teacher --label-b TeaMatch
+twin_over_orders base27k-lr1e-5 "1 2 3"
 #     the demo's card (data/synthetic, 24 test pairs; scripts/demo.sh first): the new pair over 5 PnP
 #     orders, and the previous demo teacher on the same pairs, paired
 for m in teacher teamatch; do $I evaluate --run runs/demo/$m/occlusion-0.00 --ransac-seeds 5; done
@@ -519,12 +523,5 @@ PARALLEL=1 THREADS=1 SEEDS=2 REPORT_SEEDS="1 2" STEPS=400 LR=1e-5 PRECISION=bf16
     TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base32k-lr1e-5 \
     INIT=checkpoints/teacher-cpu-synthetic-train-32k.pt bash scripts/teamatch_seeds.sh
 R=runs/teamatch-seeds-400-synthetic-train-base32k-lr1e-5
-results=(); pa=(); pb=()
-for s in 1 2; do
-    for m in teacher teamatch; do $I evaluate --run $R/eval-$m-s$s/occlusion-0.00 --ransac-seeds 5; done
-    results+=(--results "$R/eval-teacher-s$s:teacher +FT" --results "$R/eval-teamatch-s$s:TeaMatch +FT")
-    pa+=(--a $R/eval-teacher-s$s/occlusion-0.00); pb+=(--b $R/eval-teamatch-s$s/occlusion-0.00)
-done
 $P scripts/scene_split_metrics.py --scenes room14,room15 $R/eval-teacher-s2/occlusion-0.00 $R/eval-teamatch-s2/occlusion-0.00
-$I report "${results[@]}" --delta-against "teacher +FT" --out reports/teamatch_cpu/synthetic-train-seeds-400-base32k-lr1e-5
-$I compare "${pa[@]}" "${pb[@]}" --label-a teacher --label-b TeaMatch
+twin_over_orders base32k-lr1e-5 "1 2"
