@@ -209,6 +209,34 @@ def stop_requests(signals: tuple = (signal.SIGINT, signal.SIGTERM)):
             signal.signal(s, h)
 
 
+# Settings added to a task's configuration after runs were saved without them, with the value that
+# reproduces how those runs trained: a checkpoint lacking one resumes when the setting is at that
+# value (e.g. `--param pose_min_inlier_ratio=0` for a TeaMatch run saved before the pose gate).
+LEGACY_CONFIG_VALUES = {("teamatch", "pose_min_inlier_ratio"): 0.0}
+
+
+def config_mismatch(saved: dict | None, now: dict) -> str | None:
+    """None when a checkpoint's configuration ``saved`` is the run's ``now``; else why not (the
+    settings that differ, and for a setting the checkpoint predates, the value to resume with)."""
+    if saved == now:
+        return None
+    if not isinstance(saved, dict):
+        return "the checkpoint holds no configuration"
+    now = {k: dict(v) if isinstance(v, dict) else v for k, v in now.items()}
+    hints = []
+    for (section, key), legacy in LEGACY_CONFIG_VALUES.items():
+        old, new = saved.get(section), now.get(section)
+        if isinstance(old, dict) and isinstance(new, dict) and key not in old and key in new:
+            if new[key] == legacy:
+                del new[key]
+            else:
+                hints.append(f"it predates {key}: resume with --param {key}={legacy}")
+    if saved == now:
+        return None
+    diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+    return "; ".join([f"settings that differ: {', '.join(diff)}"] + hints)
+
+
 class _StepSamples(torch.utils.data.Dataset):
     """The samples of steps [start, end) for one rank, in order (one item = one sample)."""
 
@@ -321,9 +349,10 @@ class Trainer:
             if not resume:
                 raise FileExistsError(f"{self.out} already holds a run; pass --resume to continue it or use another --out")
             ckpt = load_torch_file(ck_path, what="training checkpoint")   # weights-only, never code
-            if ckpt.get("config") != self.task.config():
-                raise ValueError(f"{ck_path} was trained with another configuration:\n  {ckpt.get('config')}\n"
-                                 f"now:\n  {self.task.config()}")
+            why = config_mismatch(ckpt.get("config"), self.task.config())
+            if why:
+                raise ValueError(f"{ck_path} was trained with another configuration ({why}):\n  "
+                                 f"{ckpt.get('config')}\nnow:\n  {self.task.config()}")
             # what may change between chunks of one run; the rest (lr, seed, batch, precision, ...)
             # is the run's own and comes from its checkpoint
             self.s = TrainSettings(**(ckpt["settings"] | {k: getattr(self.s, k) for k in

@@ -20,6 +20,9 @@
 #                                                    # defaults to SEEDS, and the report folder is rewritten)
 #   PARALLEL=1 bash scripts/teamatch_seeds.sh        # each seed's two arms side by side, one torch thread each
 #                                                    # (two 1-thread runs on 2 cores beat one 2-thread run after another)
+#   TM_PARAMS="pose_min_inlier_ratio=0" bash scripts/teamatch_seeds.sh   # TeaMatch settings (--param k=v, space-
+#                                                    # separated) for the TeaMatch arms only; this one reproduces (and
+#                                                    # resumes) the runs made before the pose gate existed
 #
 # Needs data/7scenes-mini and data/7scenes-mini-q5 (scripts/train_cpu_models.sh prepares them), or
 # the TRAIN_DATA / TEST_DATA folders named.
@@ -49,7 +52,8 @@ FT=" +FT"   # the report's labels: fine-tuned arms, or from scratch (INIT=scratc
 if [ "$INIT" = scratch ]; then FT=""; else COMMON+=(--init "$INIT"); fi
 
 train() {  # train MATCHER OUT ARGS...: a fresh run, or the rest of a killed one (a finished one is a no-op)
-    local name=$1 out=$2; shift 2
+    local name=$1 out=$2 kv; shift 2
+    if [ "$name" = teamatch ]; then for kv in ${TM_PARAMS:-}; do set -- "$@" --param "$kv"; done; fi
     if [ -f "$out/checkpoint.pt" ]; then $I train "$name" --out "$out" "${COMMON[@]}" "$@" --resume
     else $I train "$name" --out "$out" "${COMMON[@]}" "$@"; fi
 }

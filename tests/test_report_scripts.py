@@ -108,3 +108,19 @@ def test_teamatch_seeds_from_scratch_trains_both_arms_without_an_init():
     assert report.endswith("--delta-against teacher --out reports/teamatch_cpu/7scenes-mini-seeds-987654-scratch")
     trains, report = lines(INIT="checkpoints/some.pt")
     assert all("--init checkpoints/some.pt" in t for t in trains) and "--delta-against teacher +FT" in report
+
+
+def test_teamatch_seeds_passes_tm_params_to_the_teamatch_arms_only():
+    """TM_PARAMS="k=v ...": every TeaMatch training command gets --param k=v, the teacher's none
+    (the teacher task has no TeaMatch settings)."""
+    import os
+    import subprocess
+
+    env = dict(os.environ, I="echo", THREADS="1", STEPS="987654", SEEDS="1", INIT="scratch",
+               TM_PARAMS="pose_min_inlier_ratio=0 lambda_t=0.2")
+    out = subprocess.run(["bash", str(ROOT / "scripts" / "teamatch_seeds.sh")], env=env,
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    trains = [l for l in out if l.startswith("train ")]
+    assert [t.split()[1] for t in trains] == ["teacher", "teamatch"]
+    assert "--param pose_min_inlier_ratio=0 --param lambda_t=0.2" in trains[1]
+    assert "pose_min_inlier_ratio" not in trains[0]

@@ -448,3 +448,19 @@ def test_bf16_on_a_cpu_without_bfloat16_units_warns_and_fp32_does_not():
     assert bf16_speed_warning("fp32", "cpu", avx2) is None
     assert bf16_speed_warning("bf16", "cuda", avx2) is None
     assert bf16_speed_warning("bf16", "cpu", "") is None
+
+
+def test_a_checkpoint_saved_before_a_new_setting_resumes_only_at_its_legacy_value():
+    """A TeaMatch run saved before pose_min_inlier_ratio existed resumes with the value that
+    reproduces it (0), and the error for any other value says how to resume; real differences
+    are named."""
+    from i2pbench.training import config_mismatch
+
+    saved = {"preset": "cpu", "teamatch": {"lambda_t": 0.1}}
+    assert config_mismatch(saved, {"preset": "cpu", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.0}}) is None
+    why = config_mismatch(saved, {"preset": "cpu", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.1}})
+    assert "--param pose_min_inlier_ratio=0.0" in why and "teamatch" in why
+    why = config_mismatch(saved, {"preset": "paper", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.0}})
+    assert why == "settings that differ: preset"
+    assert config_mismatch(saved, dict(saved)) is None
+    assert config_mismatch(None, saved) == "the checkpoint holds no configuration"

@@ -158,13 +158,15 @@ def test_export_loads_into_the_teacher_with_identical_outputs(tasks, tmp_path):
 
 
 def test_corrected_readings_give_the_regulariser_a_signal(real_mini):
-    """On a trained teacher (the shipped mini checkpoint): the centred logit's targets vary ~100x
+    """On a barely trained teacher (the shipped 654-step mini checkpoint): the centred logit's targets vary ~100x
     more than the literal cos / 0.1's, the candidates are mostly the teacher's own pairs, p spreads
     more, and each term has a gradient on the teacher."""
     from i2pbench_matchers.teamatch.diagnose import diagnose
 
     ckpt = str(__import__("conftest").REPO / "checkpoints" / "teacher-cpu-7scenes-mini.pt")
-    fixed = diagnose(ckpt, str(real_mini.out), 1, {}, threads=2)[0]
+    # the pose gate off: this 654-step teacher registers nothing (RR 0), so its RANSAC start is a
+    # chance consensus and the default gate rightly cuts L_pose (checked at the end)
+    fixed = diagnose(ckpt, str(real_mini.out), 1, {"pose_min_inlier_ratio": 0.0}, threads=2)[0]
     literal = diagnose(ckpt, str(real_mini.out), 1, {"ablation": "reading=literal"}, threads=2)[0]
     assert fixed["target_var"] > 100 * literal["target_var"] and fixed["target_var"] > 1e-4
     assert fixed["in_gt_pair_share"] < 0.6 < 0.9 < literal["in_gt_pair_share"]
@@ -175,6 +177,9 @@ def test_corrected_readings_give_the_regulariser_a_signal(real_mini):
     assert fixed["p_std"] > 1.5 * literal["p_std"]
     for key in ("r2", "softir", "mean_q"):
         assert np.isfinite(fixed[key])
+    gated = diagnose(ckpt, str(real_mini.out), 1, {}, threads=2)[0]
+    assert gated["pose_gated"] == 1 and gated["grad_pose"] == 0.0
+    assert gated["grad_corr"] == pytest.approx(fixed["grad_corr"]) and gated["grad_inlier"] > 1e-4
 
 
 def test_clamped_probe_confidence_keeps_a_preference():
@@ -192,3 +197,62 @@ def test_clamped_probe_confidence_keeps_a_preference():
     assert clamp.std() > 0.1 and sig.std() < 0.04 and clamp.std() > 3 * sig.std()
     assert torch.corrcoef(torch.stack([clamp, y[200:]]))[0, 1] > 0.95
     assert float(sig.min()) > 0.5 and float(sig.max()) < 0.74
+
+
+def _pose_case(inlier_share: float, n: int = 400, seed: int = 0):
+    """A hand-built pose subset: ``n`` candidates in a 640x480 image, ``inlier_share`` of them the
+    exact projections of their points under the ground-truth pose, the rest random pixels."""
+    g = np.random.default_rng(seed)
+    k = torch.tensor([[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]], dtype=torch.float64)
+    z = g.uniform(1.0, 4.0, n)
+    cam = np.stack([g.uniform(-0.5, 0.5, n) * z, g.uniform(-0.4, 0.4, n) * z, z], 1)   # inside the view
+    xy = cam[:, :2] / cam[:, 2:] * 585.0 + [320, 240]
+    outlier = np.arange(n) >= int(round(inlier_share * n))
+    xy[outlier] = np.stack([g.uniform(0, 639, outlier.sum()), g.uniform(0, 479, outlier.sum())], 1)
+    xy = np.clip(np.round(xy), 0, [639, 479]).astype(np.int64)
+    cand = {"pix": torch.as_tensor(xy[:, 1] * 640 + xy[:, 0]), "pt": torch.arange(n),
+            "pair": torch.as_tensor(np.arange(n) % 8)}
+    batch = {"image": torch.zeros(480, 640, 3), "points": [torch.as_tensor(cam, dtype=torch.float32)],
+             "scale": 1.0, "gt": {"intrinsics": k, "cam_from_cloud": torch.eye(4, dtype=torch.float64)}}
+    return cand, batch
+
+
+@pytest.mark.parametrize("share, gated", [(0.0, True), (0.6, False)])
+def test_pose_gate_cuts_l_pose_from_a_chance_ransac_start_only(share, gated):
+    """Random candidates (no correct correspondence in the subset): L_pose is still computed (logged)
+    but gives p no gradient. With 60 % correct ones the gradient flows. With the gate off (0) the
+    chance start keeps its gradient."""
+    from i2pbench_matchers.teamatch.teachability import _pose_setup, _pose_term
+
+    cand, batch = _pose_case(share)
+    meta = torch.ones(len(cand["pix"]), dtype=torch.bool)
+    for ratio, want in ((0.1, gated), (0.0, False)):
+        cfg = TeaMatchConfig(pose_min_inlier_ratio=ratio, pose_max_candidates=400)
+        true = torch.arange(len(meta)) < int(round(share * len(meta)))   # the exact projections
+        setup = _pose_setup(cand, meta, batch, cfg, torch.Generator().manual_seed(0), true)
+        assert setup["gated"] is want, (share, ratio)
+        p = torch.full((len(cand["pix"]),), 0.5, requires_grad=True)
+        loss = _pose_term(p, setup, batch, cfg)
+        assert torch.isfinite(loss)
+        if want:
+            assert not loss.requires_grad
+        else:
+            (grad,) = torch.autograd.grad(loss, p)
+            assert float(grad.abs().sum()) > 0
+    if share > 0:   # weight on the true correspondences only: L_pose near 0 from that start
+        p = (torch.arange(400) < int(share * 400)).float()
+        assert float(_pose_term(p, setup, batch, cfg)) < 0.01
+
+
+def test_pose_gate_is_logged_and_bounds_the_from_scratch_pose_gradient(tasks):
+    """On a freshly initialised teacher the full loss logs whether L_pose was gated, and where it
+    was, the teacher's gradient is that of the other terms alone (the run does not stall on L_pose)."""
+    from i2pbench_matchers.teamatch.diagnose import diagnose
+
+    data, _, _ = tasks
+    row = diagnose("scratch", str(data), 1, dict(SMALL), threads=1, seed=1)[0]
+    assert row["grad_task"] > 0 and row["pose_gated"] in (0, 1)
+    if row["pose_gated"]:
+        assert row["grad_pose"] == 0.0
+    with pytest.raises(ValueError, match="pose_min_inlier_ratio"):
+        TeaMatchConfig(pose_min_inlier_ratio=1.5).validate()

@@ -44,6 +44,15 @@ class TeaMatchConfig:
     pose_start: str = "ransac"          # Gauss-Newton from a detached PnP-RANSAC pose | dlt (literal)
     pose_loss: str = "smooth"           # e / (1 + e) | clip (literal: clamp at 0.5 rad + 0.5 m)
     pose_subset: str = "pair"           # candidates drawn across coarse pairs | random (literal)
+    # L_pose only where the pose subset can give a pose: at least this share of it are correct
+    # correspondences (ground-truth residual under the inlier threshold), else the sample's L_pose is
+    # logged but gives no gradient (ours; 0 = no gate). An untrained teacher's subset holds ~no correct
+    # candidates, RANSAC returns chance consensus starts 3-46 m off, and the Gauss-Newton solve is so
+    # ill-conditioned that L_pose's gradient on the teacher reaches 1.6e3 against the matching loss's
+    # ~45: training from scratch stalls (reports/teamatch_cpu.md). A registering teacher's subsets
+    # hold 31-42 % (the 3,654-step mini teacher), so they pass. Applies to pose_grad = full with the
+    # RANSAC start (the proxy and the DLT start are never gated).
+    pose_min_inlier_ratio: float = 0.1
 
     def loss_set(self) -> set[str]:
         if self.losses == "none":
@@ -74,6 +83,8 @@ class TeaMatchConfig:
             raise ValueError(f"pose_grad must be full or proxy, not {self.pose_grad!r}")
         if self.inlier_residual not in ("reprojection", "3d"):
             raise ValueError(f"inlier_residual must be reprojection or 3d, not {self.inlier_residual!r}")
+        if not 0.0 <= self.pose_min_inlier_ratio <= 1.0:
+            raise ValueError(f"pose_min_inlier_ratio must lie in [0, 1], not {self.pose_min_inlier_ratio!r}")
         for name, allowed in (("probe_output", ("clamp", "sigmoid", "logit")),
                               ("candidate_cap", ("per-pair", "whole-pairs")), ("pose_start", ("ransac", "dlt")),
                               ("pose_loss", ("smooth", "clip")), ("pose_subset", ("pair", "random"))):
@@ -104,5 +115,5 @@ ABLATIONS = {
     # the spec's first readings taken literally (before the 2026-12-15 corrections)
     "reading=literal": {"logit_center": 0.0, "probe_output": "sigmoid", "add_gt_pairs": True,
                         "candidate_cap": "whole-pairs", "pose_start": "dlt", "pose_loss": "clip",
-                        "pose_subset": "random"},
+                        "pose_subset": "random", "pose_min_inlier_ratio": 0.0},
 }

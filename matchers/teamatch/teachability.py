@@ -158,7 +158,8 @@ def teach_losses(feats: dict, batch: dict, cand: dict, heads: TeachabilityHeads,
     diag = {k: [] for k in ("r2", "p_std", "softir")}
     y_var = y[meta].detach().var()
     # the pose subset and its RANSAC start depend on the candidates only: once per sample, not per mode
-    pose_setup = _pose_setup(cand, meta, batch, cfg, generator) if "pose" in losses else None
+    true_inlier = res_ok & (resid < delta)   # ground truth: the candidate is a correct correspondence
+    pose_setup = _pose_setup(cand, meta, batch, cfg, generator, true_inlier) if "pose" in losses else None
     for mode, probe in heads.probes.items():
         z = heads.phi(degrade(z_cat, mode, heads, cfg, radius, generator))
         if mode == "lowrank":
@@ -180,6 +181,9 @@ def teach_losses(feats: dict, batch: dict, cand: dict, heads: TeachabilityHeads,
         diag["p_std"].append(p.detach().std())
         diag["softir"].append(soft_ir.detach())
     out = {f"teach_{k}": torch.stack(v).mean() for k, v in terms.items() if v}
+    if pose_setup is not None:   # 1 where this sample's L_pose gave no gradient (too few correct candidates)
+        out["teach_pose_gated"] = torch.tensor(float(pose_setup["gated"]))
+        out["diag_pose_true_share"] = torch.tensor(pose_setup["true_share"])   # correct share of the subset
     beta = {"corr": cfg.beta_corr, "inlier": cfg.beta_inlier, "pose": cfg.beta_pose}
     out["teach"] = sum(beta[k] * out[f"teach_{k}"] for k in terms if terms[k])
     # diagnostics (logged, no gradient): probe R^2 = 1 - L_corr / var(Y_meta), the spread of p,
@@ -201,14 +205,19 @@ def probe_confidence(p_meta: torch.Tensor, how: str) -> torch.Tensor:
     raise ValueError(f"unknown probe_output {how!r}")
 
 
-def _pose_setup(cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig, generator: torch.Generator):
+def _pose_setup(cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig, generator: torch.Generator,
+                true_inlier: torch.Tensor | None = None):
     """The pose term's candidates (a subset of at most ``pose_max_candidates`` of the meta
     candidates, as indices into them), their pixels and points, and the Gauss-Newton start.
 
     Corrected reading (defaults): the subset spreads over the coarse pairs (``pose_subset =
     "pair"``: an equal share of each pair, so inliers from several patches are present),
-    Gauss-Newton starts from a detached PnP-RANSAC pose of the subset (``pose_start = "ransac"``;
-    the weighted DLT when RANSAC fails). Literal: a random subset and the DLT start."""
+    Gauss-Newton starts from a detached PnP-RANSAC pose of the subset (``pose_start = "ransac"``),
+    and ``gated`` is True where fewer than ``pose_min_inlier_ratio`` of the subset are correct
+    correspondences (``true_inlier``, the ground-truth residual under the inlier threshold) or
+    RANSAC finds no start: no weighting of such a subset can give a pose, so L_pose would only add
+    the noise of an ill-conditioned solve (with the gate off, a failed RANSAC falls back to the
+    weighted DLT). Literal: a random subset and the DLT start, never gated."""
     w_img = batch["image"].shape[1]
     idx = torch.nonzero(meta, as_tuple=True)[0]
     sub = pose_subset(cand["pair"][idx], cfg.pose_max_candidates, cfg.pose_subset, generator)
@@ -217,18 +226,25 @@ def _pose_setup(cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig
     pixels = torch.stack([(pix % w_img).double(), (pix // w_img).double()], 1)
     pts = batch["points"][0][cand["pt"][idx]].double()
     k = batch["gt"]["intrinsics"].double()
-    init = None
+    init, gated = None, False
+    share = float(true_inlier[idx].double().mean()) if true_inlier is not None and len(idx) else float("nan")
     if cfg.pose_grad == "full" and cfg.pose_start == "ransac":
         init = ransac_start(pixels, pts, k, cfg.inlier_delta_px / batch["scale"])
-    return {"sub": sub, "pixels": pixels, "points": pts, "k": k, "init": init}
+        if cfg.pose_min_inlier_ratio > 0:   # too few correct correspondences to select: no gradient
+            gated = init is None or not share >= cfg.pose_min_inlier_ratio   # NaN (no mask): gated
+    return {"sub": sub, "pixels": pixels, "points": pts, "k": k, "init": init, "gated": gated,
+            "true_share": share}
 
 
 def _pose_term(p: torch.Tensor, setup: dict, batch: dict, cfg: TeaMatchConfig) -> torch.Tensor:
     """L_pose with weights p_j on the candidates of :func:`_pose_setup`: the smooth e / (1 + e)
-    (default) or the literal clip at 0.5 rad + 0.5 m (no gradient beyond it)."""
+    (default) or the literal clip at 0.5 rad + 0.5 m (no gradient beyond it). A gated sample's
+    value is computed from detached weights: it is logged and adds a constant, no gradient."""
     sub, pixels, pts, k = setup["sub"], setup["pixels"], setup["points"], setup["k"]
     cam = batch["gt"]["cam_from_cloud"].double()
     weights = p[sub].double()
+    if setup.get("gated"):   # logged as it would read, but no gradient (see TeaMatchConfig.pose_min_inlier_ratio)
+        weights = weights.detach()
     if cfg.pose_grad == "full":
         r, t = weighted_pnp(pts, pixels, k, weights, cfg.pose_steps, init=setup["init"])
         loss = smooth_pose_loss if cfg.pose_loss == "smooth" else pose_loss_value
@@ -262,8 +278,8 @@ def pose_subset(pair: torch.Tensor, cap: int, how: str, generator: torch.Generat
 
 
 def ransac_start(pixels: torch.Tensor, points: torch.Tensor, k: torch.Tensor, threshold_px: float):
-    """A detached PnP-RANSAC pose (R, t) of the candidates, or None when RANSAC finds none
-    (the caller then starts from the weighted DLT). 2,000 iterations: a start, not the answer."""
+    """A detached PnP-RANSAC pose (R, t) of the candidates, or None when RANSAC finds none.
+    2,000 iterations: a start, not the answer."""
     kk = k.detach().cpu().numpy()
     intr = Intrinsics(float(kk[0, 0]), float(kk[1, 1]), float(kk[0, 2]), float(kk[1, 2]))
     res = solve_pnp_opencv(pixels.detach().cpu().numpy(), points.detach().cpu().numpy(), intr,
