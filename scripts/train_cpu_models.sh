@@ -10,6 +10,10 @@ cd "$(dirname "$0")/.."
 I=.venv/bin/i2pbench
 P=.venv/bin/python
 OCC=0.2,0.4,0.6
+# Every TeaMatch run of scripts/teamatch_seeds.sh before step (u) predates the pose gate
+# (TeaMatchConfig.pose_min_inlier_ratio, 0.1 by default since step (u)): they are reproduced, and
+# resumed, with the gate off; step (u) clears this for the runs made with it.
+export TM_PARAMS=pose_min_inlier_ratio=0
 
 # teacher, synthetic: 40 epochs x 24 pairs = 960 steps, then resumed to 1,400 (the 30-minute budget)
 $I train teacher --data data/synthetic --preset cpu --out runs/teacher-cpu-synthetic --threads 2
@@ -525,3 +529,50 @@ PARALLEL=1 THREADS=1 SEEDS=2 REPORT_SEEDS="1 2" STEPS=400 LR=1e-5 PRECISION=bf16
 R=runs/teamatch-seeds-400-synthetic-train-base32k-lr1e-5
 $P scripts/scene_split_metrics.py --scenes room14,room15 $R/eval-teacher-s2/occlusion-0.00 $R/eval-teamatch-s2/occlusion-0.00
 twin_over_orders base32k-lr1e-5 "1 2"
+
+# (u) 2026-12-20, fourteenth session (the same AMX Xeon, data/ and runs/ still there): the
+#     from-scratch TeaMatch arm of (t) resumed to its 3,654 steps (the teacher arm a no-op), then
+#     both arms evaluated and reported, beside a third drop seed of the 32k twin (one thread, its
+#     two arms one after the other)
+INIT=scratch TAG=scratch STEPS=3654 THREADS=1 SEEDS=1 PARALLEL=1 PRECISION=bf16 TRAIN_DATA=data/7scenes-mini \
+    TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+$I evaluate --run runs/teamatch-seeds-3654-scratch/eval-teacher-s1/occlusion-0.00 --ransac-seeds 5
+$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-7scenes-mini-scratch-s1.pt --data data/7scenes-mini \
+    --out runs/eval-teacher-cpu-7scenes-mini-scratch-s1
+$I evaluate --run runs/eval-teacher-cpu-7scenes-mini-scratch-s1/occlusion-0.00 --ransac-seeds 5
+THREADS=1 SEEDS=3 REPORT_SEEDS="1 2 3" STEPS=400 LR=1e-5 PRECISION=bf16 TRAIN_DATA=data/synthetic-train \
+    TEST_DATA=data/synthetic-train NAME=synthetic-train TAG=base32k-lr1e-5 \
+    INIT=checkpoints/teacher-cpu-synthetic-train-32k.pt bash scripts/teamatch_seeds.sh
+twin_over_orders base32k-lr1e-5 "1 2 3"
+#     the from-scratch TeaMatch arm never left chance (fine recall 0.6 %): per-term gradients on the
+#     teacher at the seed-1 start (the gate off reproduces the run), and 150 steps without L_pose
+#     (the three diagnose tables of this step: reports/teamatch_diagnostics/mini_scratch_seed1.md)
+$P -m i2pbench_matchers.teamatch.diagnose --checkpoint scratch --seed 1 --data data/7scenes-mini --samples 3 \
+    --threads 1 --param photometric=0.5 --param pose_min_inlier_ratio=0
+$I train teamatch --out runs/diag-scratch-s1-nopose --data data/7scenes-mini --preset cpu --max-steps 150 --threads 1 \
+    --workers 0 --val-pairs 0 --param photometric=0.5 --lr 0 --precision bf16 --seed 1 --ablation losses=corr+inlier
+#     the pose gate, default from here on: the same arm again with it (the teacher arm is the same
+#     run as above, copied, and evaluated again under its new path), then the gated comparison's report
+export TM_PARAMS=
+$P -m i2pbench_matchers.teamatch.diagnose --checkpoint scratch --seed 1 --data data/7scenes-mini --samples 3 \
+    --threads 1 --param photometric=0.5
+$P -m i2pbench_matchers.teamatch.diagnose --checkpoint runs/teamatch-seeds-3654-scratch/teacher-s1/model.pt \
+    --data data/7scenes-mini --samples 3 --threads 1 --param photometric=0.5
+G=runs/teamatch-seeds-3654-scratch-gate
+$I train teamatch --out $G/teamatch-s1 --data data/7scenes-mini --preset cpu --max-steps 3654 --threads 1 \
+    --workers 0 --val-pairs 0 --param photometric=0.5 --lr 0 --precision bf16 --seed 1
+cp -r runs/teamatch-seeds-3654-scratch/teacher-s1 $G/
+INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS=1 PARALLEL=1 PRECISION=bf16 TRAIN_DATA=data/7scenes-mini \
+    TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+for m in teacher teamatch; do $I evaluate --run $G/eval-$m-s1/occlusion-0.00 --ransac-seeds 5; done
+$I report --results $G/eval-teacher-s1:teacher --results $G/eval-teamatch-s1:TeaMatch --delta-against teacher \
+    --out reports/teamatch_cpu/7scenes-mini-seeds-3654-scratch-gate
+$I compare --a $G/eval-teacher-s1/occlusion-0.00 --b $G/eval-teamatch-s1/occlusion-0.00 --label-a teacher --label-b TeaMatch
+$P -m i2pbench_matchers.matr.teacher ship $G/teamatch-s1/model.pt checkpoints/teamatch-cpu-7scenes-mini-scratch-s1.pt
+$I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-7scenes-mini-scratch-s1.pt --data data/7scenes-mini \
+    --out runs/eval-teamatch-cpu-7scenes-mini-scratch-s1
+$I evaluate --run runs/eval-teamatch-cpu-7scenes-mini-scratch-s1/occlusion-0.00 --ransac-seeds 5
+#     seeds 2 and 3 with the gate (seed 2's teacher arm started at the session's end; this resumes it,
+#     then reports over the three seeds)
+INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" PARALLEL=1 PRECISION=bf16 \
+    TRAIN_DATA=data/7scenes-mini TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
