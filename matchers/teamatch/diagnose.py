@@ -66,10 +66,10 @@ def diagnose(checkpoint: str, data: str, samples: int, params: dict, threads: in
         gen = torch.Generator().manual_seed(k)
         cand = training_candidates(feats, batch, task.cfg, task.tm, gen)
         out = teach_losses(feats, batch, cand, model.heads, task.tm, gen)
-        task_loss = teacher_loss(feats, batch, task.loss_cfg, torch.Generator().manual_seed(k))["loss"]
         if not out:
             rows.append({"sample": index, "candidates": len(cand["pix"]), "skipped": True})
             continue
+        task_loss = teacher_loss(feats, batch, task.loss_cfg, torch.Generator().manual_seed(k))["loss"]
         row = {"sample": index, "candidates": int(len(cand["pix"])),
                "grad_task": _grad_norm(task_loss, teacher_params),
                "grad_teach": _grad_norm(task.tm.lambda_t * out["teach"], teacher_params)}

@@ -206,7 +206,7 @@ def probe_confidence(p_meta: torch.Tensor, how: str) -> torch.Tensor:
 
 
 def _pose_setup(cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig, generator: torch.Generator,
-                true_inlier: torch.Tensor | None = None):
+                true_inlier: torch.Tensor):
     """The pose term's candidates (a subset of at most ``pose_max_candidates`` of the meta
     candidates, as indices into them), their pixels and points, and the Gauss-Newton start.
 
@@ -227,11 +227,11 @@ def _pose_setup(cand: dict, meta: torch.Tensor, batch: dict, cfg: TeaMatchConfig
     pts = batch["points"][0][cand["pt"][idx]].double()
     k = batch["gt"]["intrinsics"].double()
     init, gated = None, False
-    share = float(true_inlier[idx].double().mean()) if true_inlier is not None and len(idx) else float("nan")
+    share = float(true_inlier[idx].double().mean())   # NaN for an empty subset
     if cfg.pose_grad == "full" and cfg.pose_start == "ransac":
         init = ransac_start(pixels, pts, k, cfg.inlier_delta_px / batch["scale"])
         if cfg.pose_min_inlier_ratio > 0:   # too few correct correspondences to select: no gradient
-            gated = init is None or not share >= cfg.pose_min_inlier_ratio   # NaN (no mask): gated
+            gated = init is None or not share >= cfg.pose_min_inlier_ratio   # NaN: gated
     return {"sub": sub, "pixels": pixels, "points": pts, "k": k, "init": init, "gated": gated,
             "true_share": share}
 
