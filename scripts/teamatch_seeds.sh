@@ -20,6 +20,9 @@
 #                                                    # defaults to SEEDS, and the report folder is rewritten)
 #   PARALLEL=1 bash scripts/teamatch_seeds.sh        # each seed's two arms side by side, one torch thread each
 #                                                    # (two 1-thread runs on 2 cores beat one 2-thread run after another)
+#   PARALLEL=arms THREADS=1 bash scripts/teamatch_seeds.sh   # the teacher arm's seeds one after another beside the
+#                                                    # TeaMatch arm's (train, then evaluate, per seed): no core waits
+#                                                    # for the slower arm at each seed, as with PARALLEL=1
 #   TM_PARAMS="pose_min_inlier_ratio=0" bash scripts/teamatch_seeds.sh   # TeaMatch settings (--param k=v, space-
 #                                                    # separated) for the TeaMatch arms only; this one reproduces (and
 #                                                    # resumes) the runs made before the pose gate existed
@@ -76,9 +79,11 @@ both() {  # both FUNCTION SEED: run FUNCTION for the teacher arm and the TeaMatc
 train_arm() { train "$1" $R/$1-s$2 --seed "$2"; }
 eval_arm() { evaluate "$1" $R/$1-s$2 $R/eval-$1-s$2; }
 
-if [ "${PARALLEL:-0}" = 1 ]; then
-    [ "$THREADS" = 1 ] || { echo "PARALLEL=1 needs THREADS=1 (two runs of $THREADS threads would share 2 cores)" >&2; exit 2; }
-fi
+case "${PARALLEL:-0}" in
+    0) ;;
+    1|arms) [ "$THREADS" = 1 ] || { echo "PARALLEL=${PARALLEL} needs THREADS=1 (two runs of $THREADS threads would share 2 cores)" >&2; exit 2; } ;;
+    *) echo "PARALLEL=${PARALLEL}: expected 0, 1 or arms" >&2; exit 2 ;;
+esac
 results=()
 for seed in $REPORT_SEEDS; do   # checked before any training: a typo here must not cost the hour of training first
     case " $SEEDS " in *" $seed "*) ;;   # run below; a seed only reported must have been run before
@@ -88,10 +93,22 @@ for seed in $REPORT_SEEDS; do   # checked before any training: a typo here must 
     esac
     results+=(--results "$R/eval-teacher-s$seed:teacher$FT" --results "$R/eval-teamatch-s$seed:TeaMatch$FT")
 done
-for seed in $SEEDS; do
-    both train_arm $seed
-    both eval_arm $seed
-done
+arm_chain() {  # arm_chain MATCHER: every seed of one arm, trained then evaluated, one after another
+    local seed
+    for seed in $SEEDS; do train_arm "$1" $seed; eval_arm "$1" $seed; done
+}
+if [ "${PARALLEL:-0}" = arms ]; then
+    arm_chain teacher & chain_teacher=$!
+    arm_chain teamatch & chain_teamatch=$!
+    rc=0
+    wait $chain_teacher || rc=$?; wait $chain_teamatch || rc=$?   # both chains end before a failure stops the report
+    [ $rc = 0 ] || exit $rc
+else
+    for seed in $SEEDS; do
+        both train_arm $seed
+        both eval_arm $seed
+    done
+fi
 first=$(echo $REPORT_SEEDS | cut -d' ' -f1)
 $I report "${results[@]}" --delta-against "teacher$FT" --out $OUT
 $I plot-training --run "$R/teacher-s$first:teacher$FT" \

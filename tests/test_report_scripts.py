@@ -124,3 +124,45 @@ def test_teamatch_seeds_passes_tm_params_to_the_teamatch_arms_only():
     assert [t.split()[1] for t in trains] == ["teacher", "teamatch"]
     assert "--param pose_min_inlier_ratio=0 --param lambda_t=0.2" in trains[1]
     assert "pose_min_inlier_ratio" not in trains[0]
+
+
+def test_teamatch_seeds_parallel_arms_runs_each_arm_seed_after_seed_and_stops_on_a_failure(tmp_path):
+    """PARALLEL=arms: two chains side by side, each one arm's seeds in order (train, then evaluate,
+    per seed), and the report only after both. Unlike PARALLEL=1 the fast arm does not wait for the
+    slow one at each seed: with a fake i2pbench whose TeaMatch training is slow, the teacher's seed-2
+    training starts before TeaMatch's seed 1 ends. A failed run fails the script before the report;
+    an unknown PARALLEL value is refused before anything runs."""
+    import os
+    import subprocess
+
+    log = tmp_path / "log"
+    fake = tmp_path / "fake_i2pbench"   # records "start|end COMMAND OUT-FOLDER", TeaMatch training slow
+    fake.write_text('#!/usr/bin/env bash\nout=$(echo "$@" | sed "s/.*--out \\([^ ]*\\).*/\\1/")\n'
+                    'echo "start $1 ${out##*/}" >> "$LOG"\n'
+                    'case "$1 $2" in "train teamatch") sleep 1.5 ;; *) sleep 0.1 ;; esac\n'
+                    'echo "end $1 ${out##*/}" >> "$LOG"\n')
+    fake.chmod(0o755)
+    env = dict(os.environ, I=str(fake), LOG=str(log), THREADS="1", STEPS="987654", SEEDS="1 2", INIT="scratch")
+
+    def run(**extra):
+        log.write_text("")
+        done = subprocess.run(["bash", str(ROOT / "scripts" / "teamatch_seeds.sh")], env=dict(env, **extra),
+                              capture_output=True, text=True)
+        return done, log.read_text().splitlines()
+
+    ok, events = run(PARALLEL="arms")
+    assert ok.returncode == 0, ok.stderr
+    for arm in ("teacher", "teamatch"):
+        mine = [e.split(None, 1)[1] for e in events if e.startswith("start ") and arm + "-s" in e]
+        assert mine == [f"train {arm}-s1", f"eval eval-{arm}-s1", f"train {arm}-s2", f"eval eval-{arm}-s2"]
+    assert events.index("start train teacher-s2") < events.index("end train teamatch-s1")
+    assert events[-4:] == ["start report 7scenes-mini-seeds-987654", "end report 7scenes-mini-seeds-987654",
+                           "start plot-training curves.png", "end plot-training curves.png"]   # after both chains
+    lockstep, events = run(PARALLEL="1")   # the per-seed mode waits for both arms
+    assert lockstep.returncode == 0 and events.index("start train teacher-s2") > events.index("end train teamatch-s1")
+
+    failed, events = run(PARALLEL="arms", I="false")
+    assert failed.returncode != 0 and not any("report" in e for e in events)
+    refused, events = run(PARALLEL="2")
+    assert refused.returncode == 2 and "PARALLEL=2" in refused.stderr and events == []
+    assert run(PARALLEL="arms", THREADS="2")[0].returncode == 2   # two 2-thread chains would share 2 cores
