@@ -572,7 +572,38 @@ $P -m i2pbench_matchers.matr.teacher ship $G/teamatch-s1/model.pt checkpoints/te
 $I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-7scenes-mini-scratch-s1.pt --data data/7scenes-mini \
     --out runs/eval-teamatch-cpu-7scenes-mini-scratch-s1
 $I evaluate --run runs/eval-teamatch-cpu-7scenes-mini-scratch-s1/occlusion-0.00 --ransac-seeds 5
-#     seeds 2 and 3 with the gate (seed 2's teacher arm started at the session's end; this resumes it,
-#     then reports over the three seeds)
-INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" PARALLEL=1 PRECISION=bf16 \
+#     seed 2 with the gate: started at the session's end (the teacher arm first) and stopped with
+#     SIGINT at the teacher's step 2,028; step (v) resumes it
+INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS=2 PRECISION=bf16 TRAIN_DATA=data/7scenes-mini \
+    TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+
+# (v) 2026-12-20, fifteenth session (the same AMX Xeon, data/ and runs/ still there): the gated
+#     from-scratch seeds 2 and 3, each arm's seeds one after another in its own one-thread chain
+#     (PARALLEL=arms, new: the faster teacher chain does not wait for the TeaMatch arm at each seed;
+#     seed 2's teacher arm resumed from step 2,028). Seed 2 finished and was evaluated, and seed 3's
+#     teacher arm finished (evaluated alone: `$I eval --matcher teacher --checkpoint $G/teacher-s3/model.pt
+#     --data data/7scenes-mini --out $G/eval-teacher-s3 --occlusion 0.2,0.4,0.6`); seed 3's TeaMatch arm
+#     was stopped with SIGINT at the session's end, its checkpoint written: the same command resumes it,
+#     evaluates it and reports over the three seeds.
+INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" PARALLEL=arms PRECISION=bf16 \
     TRAIN_DATA=data/7scenes-mini TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+G=runs/teamatch-seeds-3654-scratch-gate
+#     every arm's occlusion-0 run over 5 PnP orders, the report rewritten from those, the paired compare
+#     (this session: seeds 1-2, SEEDS_DONE="1 2"; next: "1 2 3")
+SEEDS_DONE=${SEEDS_DONE:-"1 2 3"}
+results=(); teacher_runs=(); teamatch_runs=()
+for s in $SEEDS_DONE; do
+    for m in teacher teamatch; do $I evaluate --run $G/eval-$m-s$s/occlusion-0.00 --ransac-seeds 5; done
+    results+=(--results $G/eval-teacher-s$s:teacher --results $G/eval-teamatch-s$s:TeaMatch)
+    teacher_runs+=(--a $G/eval-teacher-s$s/occlusion-0.00); teamatch_runs+=(--b $G/eval-teamatch-s$s/occlusion-0.00)
+done
+$I report "${results[@]}" --delta-against teacher --out reports/teamatch_cpu/7scenes-mini-seeds-3654-scratch-gate
+$I compare "${teacher_runs[@]}" "${teamatch_runs[@]}" --label-a teacher --label-b TeaMatch
+$I compare --a $G/eval-teacher-s2/occlusion-0.00 --b $G/eval-teamatch-s2/occlusion-0.00 --label-a teacher --label-b TeaMatch
+#     overhead and inference parity again (one thread, beside seed 3's TeaMatch arm; reports/teamatch_cpu.md "Speed")
+for t in teacher teamatch; do
+    $P -m i2pbench_matchers.matr.bench train-step --preset cpu --data data/7scenes-mini --threads 1 --repeats 9 \
+        --precision bf16 --task $t
+done
+$P -m i2pbench_matchers.matr.bench match --checkpoint checkpoints/teamatch-cpu-7scenes-mini-scratch-s1.pt \
+    --data data/7scenes-mini --pairs 6 --repeats 6 --threads 1
