@@ -65,16 +65,15 @@ evaluate() {  # evaluate MATCHER RUN EVAL_OUT: the occlusion sweep on the test s
     $I eval --matcher "$1" --checkpoint "$2/model.pt" --data "$TEST_DATA" --out "$3" --occlusion 0.2,0.4,0.6
 }
 
+side_by_side() {  # side_by_side FUNCTION [ARGS...]: FUNCTION teacher ARGS and FUNCTION teamatch ARGS at once
+    local pids=() rc=0 m p
+    for m in teacher teamatch; do "$1" $m "${@:2}" & pids+=($!); done
+    for p in "${pids[@]}"; do wait "$p" || rc=$?; done   # wait for both, then fail if either failed
+    return $rc
+}
 both() {  # both FUNCTION SEED: run FUNCTION for the teacher arm and the TeaMatch arm, side by side with PARALLEL=1
-    local f=$1 seed=$2
-    if [ "${PARALLEL:-0}" = 1 ]; then
-        local pids=()
-        for m in teacher teamatch; do $f $m $seed & pids+=($!); done
-        local rc=0
-        for p in "${pids[@]}"; do wait "$p" || rc=$?; done   # wait for both, then fail if either failed
-        return $rc
-    fi
-    for m in teacher teamatch; do $f $m $seed; done
+    if [ "${PARALLEL:-0}" = 1 ]; then side_by_side "$1" "$2"; return; fi
+    for m in teacher teamatch; do $1 $m $2; done
 }
 train_arm() { train "$1" $R/$1-s$2 --seed "$2"; }
 eval_arm() { evaluate "$1" $R/$1-s$2 $R/eval-$1-s$2; }
@@ -98,11 +97,7 @@ arm_chain() {  # arm_chain MATCHER: every seed of one arm, trained then evaluate
     for seed in $SEEDS; do train_arm "$1" $seed; eval_arm "$1" $seed; done
 }
 if [ "${PARALLEL:-0}" = arms ]; then
-    arm_chain teacher & chain_teacher=$!
-    arm_chain teamatch & chain_teamatch=$!
-    rc=0
-    wait $chain_teacher || rc=$?; wait $chain_teamatch || rc=$?   # both chains end before a failure stops the report
-    [ $rc = 0 ] || exit $rc
+    side_by_side arm_chain   # both chains end before a failure stops the script (no report)
 else
     for seed in $SEEDS; do
         both train_arm $seed
