@@ -9,6 +9,7 @@
 #   bash scripts/teamatch_seeds.sh                   # STEPS=500 per run: ~6 x 7 min + 6 x 3.5 min eval on 2 cores
 #   STEPS=1000 SEEDS="1 2 3 4 5" bash scripts/teamatch_seeds.sh
 #   ABLATIONS=1 bash scripts/teamatch_seeds.sh       # also one seed of each ablation row (Tables 4-6, literal reading)
+#   ABLATIONS=1 ABLATION_ROWS="reading=literal losses=corr" ...   # only the rows named (the first seed of SEEDS)
 #   THREADS=1 bash scripts/teamatch_seeds.sh         # 1 torch thread (training and evaluation), to share 2 cores with
 #                                                    # another 1-thread run
 #   STEPS=300 THREADS=1 bash scripts/teamatch_seeds.sh   # what reports/teamatch_cpu.md ran: 70 min beside another run
@@ -78,6 +79,12 @@ both() {  # both FUNCTION SEED: run FUNCTION for the teacher arm and the TeaMatc
 train_arm() { train "$1" $R/$1-s$2 --seed "$2"; }
 eval_arm() { evaluate "$1" $R/$1-s$2 $R/eval-$1-s$2; }
 
+ALL_ROWS="losses=corr losses=corr+inlier losses=corr+pose split=none split=random modes=none modes=image
+          modes=geometry modes=context modes=lowrank reading=literal"   # --ablation's rows (matchers/teamatch/config.py)
+ABLATION_ROWS=${ABLATION_ROWS:-$ALL_ROWS}
+for a in $ABLATION_ROWS; do   # a typo'd row is refused before the hours of training that come before the rows
+    case " $(echo $ALL_ROWS) " in *" $a "*) ;; *) echo "ABLATION_ROWS: unknown row $a (expected one of: $(echo $ALL_ROWS))" >&2; exit 2 ;; esac
+done
 case "${PARALLEL:-0}" in
     0) ;;
     1|arms) [ "$THREADS" = 1 ] || { echo "PARALLEL=${PARALLEL} needs THREADS=1 (two runs of $THREADS threads would share 2 cores)" >&2; exit 2; } ;;
@@ -112,8 +119,7 @@ $I plot-training --run "$R/teacher-s$first:teacher$FT" \
 if [ "${ABLATIONS:-0}" = 1 ]; then   # one seed each: loss terms, split strategy, degradations, literal reading
     seed=$(echo $SEEDS | cut -d' ' -f1)
     ab=(--results "$R/eval-teacher-s$seed:teacher$FT" --results "$R/eval-teamatch-s$seed:TeaMatch$FT")
-    for a in losses=corr losses=corr+inlier losses=corr+pose split=none split=random modes=none modes=image \
-             modes=geometry modes=context modes=lowrank reading=literal; do
+    for a in $ABLATION_ROWS; do
         tag=${a//[=+]/-}
         train teamatch $R/teamatch-$tag-s$seed --seed $seed --ablation $a
         evaluate teamatch $R/teamatch-$tag-s$seed $R/eval-teamatch-$tag-s$seed

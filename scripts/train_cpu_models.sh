@@ -589,7 +589,7 @@ INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2
     TRAIN_DATA=data/7scenes-mini TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
 G=runs/teamatch-seeds-3654-scratch-gate
 #     every arm's occlusion-0 run over 5 PnP orders, the report rewritten from those, the paired compare
-#     (this session: seeds 1-2, SEEDS_DONE="1 2"; next: "1 2 3")
+#     (the fifteenth session: seeds 1-2, SEEDS_DONE="1 2"; the sixteenth, step (w): "1 2 3")
 SEEDS_DONE=${SEEDS_DONE:-"1 2 3"}
 results=(); teacher_runs=(); teamatch_runs=()
 for s in $SEEDS_DONE; do
@@ -607,3 +607,17 @@ for t in teacher teamatch; do
 done
 $P -m i2pbench_matchers.matr.bench match --checkpoint checkpoints/teamatch-cpu-7scenes-mini-scratch-s1.pt \
     --data data/7scenes-mini --pairs 6 --repeats 6 --threads 1
+
+# (w) 2026-12-20, sixteenth session (the same AMX Xeon, data/ and runs/ still there): step (v)'s command
+#     resumed seed 3's TeaMatch arm from step 2,361 (every other arm a no-op, finished evaluations
+#     skipped), evaluated it and reported over seeds 1-3; then step (v)'s block with SEEDS_DONE="1 2 3"
+#     (5 PnP orders for every arm, the report rewritten, the 3-seed compare) and seed 3 alone:
+INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS="2 3" REPORT_SEEDS="1 2 3" PARALLEL=arms PRECISION=bf16 \
+    TRAIN_DATA=data/7scenes-mini TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+$I compare --a $G/eval-teacher-s3/occlusion-0.00 --b $G/eval-teamatch-s3/occlusion-0.00 --label-a teacher --label-b TeaMatch
+#     two ablation rows from scratch, seed 1, against that seed's teacher and gated TeaMatch arms (Table 4's
+#     probe-only row, and the spec's first readings taken literally); the rows are trained one after
+#     another here; this session ran their two trainings side by side by hand, one thread each, with
+#     the script's own train command (`$I train teamatch --out $G/teamatch-ROW-s1 ... --seed 1 --ablation ROW`)
+ABLATIONS=1 ABLATION_ROWS="reading=literal losses=corr" INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS=1 \
+    REPORT_SEEDS="1 2 3" PRECISION=bf16 TRAIN_DATA=data/7scenes-mini TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh

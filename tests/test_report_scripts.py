@@ -166,3 +166,34 @@ def test_teamatch_seeds_parallel_arms_runs_each_arm_seed_after_seed_and_stops_on
     refused, events = run(PARALLEL="2")
     assert refused.returncode == 2 and "PARALLEL=2" in refused.stderr and events == []
     assert run(PARALLEL="arms", THREADS="2")[0].returncode == 2   # two 2-thread chains would share 2 cores
+
+
+def test_teamatch_seeds_ablation_rows_runs_only_the_rows_named_and_refuses_a_typo():
+    """ABLATIONS=1 ABLATION_ROWS="...": only the rows named are trained (first seed, --ablation ROW),
+    evaluated and reported, in that order; without ABLATION_ROWS every row runs; an unknown row is
+    refused (exit 2, naming it) before anything is trained."""
+    import os
+    import subprocess
+
+    env = dict(os.environ, I="echo", THREADS="1", STEPS="987654", SEEDS="3 4", ABLATIONS="1", INIT="scratch")
+
+    def run(**extra):
+        return subprocess.run(["bash", str(ROOT / "scripts" / "teamatch_seeds.sh")], env=dict(env, **extra),
+                              capture_output=True, text=True)
+
+    ok = run(ABLATION_ROWS="reading=literal losses=corr")
+    assert ok.returncode == 0, ok.stderr
+    rows = [l for l in ok.stdout.splitlines() if l.startswith("train teamatch") and "--ablation" in l]
+    assert [r.split("--ablation ")[1] for r in rows] == ["reading=literal", "losses=corr"]
+    assert "/teamatch-reading-literal-s3 " in rows[0] and all("--seed 3" in r for r in rows)
+    report = [l for l in ok.stdout.splitlines() if l.startswith("report ") and "/ablations" in l]
+    assert len(report) == 1 and "eval-teamatch-reading-literal-s3:TeaMatch reading=literal" in report[0]
+    assert "eval-teamatch-losses-corr-s3:TeaMatch losses=corr" in report[0] and "split=none" not in report[0]
+
+    every = run()
+    assert every.returncode == 0, every.stderr
+    assert sum("--ablation" in l for l in every.stdout.splitlines() if l.startswith("train ")) == 11
+
+    typo = run(ABLATION_ROWS="reading=literal loss=corr")
+    assert typo.returncode == 2 and "unknown row loss=corr" in typo.stderr
+    assert typo.stdout == ""

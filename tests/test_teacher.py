@@ -173,7 +173,7 @@ def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
     pcd.requires_grad_(True)
     sel = sample_fine_pairs(len(gt["pcd_corr"]), LossConfig(), torch.Generator().manual_seed(0))
     value = pose_loss({"img_feats_f": img, "pcd_feats_f": pcd}, gt, batch, sel)
-    assert float(value) < 0.05                      # rotation (rad) + translation (m) error
+    assert value.item() < 0.05                      # rotation (rad) + translation (m) error
     value.backward()
     assert img.grad.abs().sum() > 0 and pcd.grad.abs().sum() > 0
 
