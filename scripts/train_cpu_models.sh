@@ -619,5 +619,25 @@ $I compare --a $G/eval-teacher-s3/occlusion-0.00 --b $G/eval-teamatch-s3/occlusi
 #     probe-only row, and the spec's first readings taken literally); the rows are trained one after
 #     another here; this session ran their two trainings side by side by hand, one thread each, with
 #     the script's own train command (`$I train teamatch --out $G/teamatch-ROW-s1 ... --seed 1 --ablation ROW`)
-ABLATIONS=1 ABLATION_ROWS="reading=literal losses=corr" INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=1 SEEDS=1 \
+#     (run with THREADS=2 once both trainings had finished: the finished trainings are no-ops, and it
+#     re-evaluates seed 1's arms and evaluates the rows on both cores)
+ABLATIONS=1 ABLATION_ROWS="reading=literal losses=corr" INIT=scratch TAG=scratch-gate STEPS=3654 THREADS=2 SEEDS=1 \
     REPORT_SEEDS="1 2 3" PRECISION=bf16 TRAIN_DATA=data/7scenes-mini TEST_DATA=data/7scenes-mini bash scripts/teamatch_seeds.sh
+#     the rows' occlusion-0 runs over 5 PnP orders, like the arms they are compared with, then the reports
+#     again and each row against the teacher arm of seed 1. Seed 1's arms need their 5 orders again too:
+#     the script's re-evaluation of them made the 1-order evaluation the newest one in their run folders,
+#     and `report` / `compare` read a run folder's newest evaluation (the main report is byte-identical
+#     to step (w)'s first after this)
+for m in teacher teamatch; do $I evaluate --run $G/eval-$m-s1/occlusion-0.00 --ransac-seeds 5; done
+for a in reading-literal losses-corr; do $I evaluate --run $G/eval-teamatch-$a-s1/occlusion-0.00 --ransac-seeds 5; done
+$I report --results $G/eval-teacher-s1:teacher --results $G/eval-teamatch-s1:TeaMatch --results $G/eval-teacher-s2:teacher \
+    --results $G/eval-teamatch-s2:TeaMatch --results $G/eval-teacher-s3:teacher --results $G/eval-teamatch-s3:TeaMatch \
+    --delta-against teacher --out reports/teamatch_cpu/7scenes-mini-seeds-3654-scratch-gate
+$I report --results $G/eval-teacher-s1:teacher --results $G/eval-teamatch-s1:TeaMatch \
+    --results "$G/eval-teamatch-reading-literal-s1:TeaMatch reading=literal" \
+    --results "$G/eval-teamatch-losses-corr-s1:TeaMatch losses=corr" \
+    --delta-against TeaMatch --out reports/teamatch_cpu/7scenes-mini-seeds-3654-scratch-gate/ablations
+for a in reading-literal losses-corr; do
+    $I compare --a $G/eval-teacher-s1/occlusion-0.00 --b $G/eval-teamatch-$a-s1/occlusion-0.00 --label-a teacher \
+        --label-b "TeaMatch ${a/-/=}"
+done
