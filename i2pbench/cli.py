@@ -15,7 +15,11 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 prepare_app = typer.Typer(no_args_is_help=True, help="Build fragments and pairs from a raw dataset.")
 bench_app = typer.Typer(no_args_is_help=True, help="Speed benchmarks that print figures.")
 app.add_typer(prepare_app, name="prepare")
+experiment_app = typer.Typer(no_args_is_help=True, help="Experiments as files (experiments/*.toml).")
+results_app = typer.Typer(no_args_is_help=True, help="Committed results (results/) and the pages built from them.")
 app.add_typer(bench_app, name="bench")
+app.add_typer(experiment_app, name="experiment")
+app.add_typer(results_app, name="results")
 console = Console()
 
 
@@ -67,40 +71,58 @@ def _run_prepare(raw: Path, out: Path, protocol: str, workers: int, export: bool
     return result
 
 
-@prepare_app.command("7scenes")
-def prepare_7scenes(
-    raw: Path = typer.Option(..., help="7-Scenes root (holding <scene>/seq-XX folders)"),
-    out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>)"),
-    protocol: str = typer.Option("7scenes", help="protocol card name or .toml path (7scenes, 7scenes-mini)"),
-    workers: int = typer.Option(2, help="worker processes"),
-    export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
-):
-    """Prepare Microsoft 7-Scenes (or any data in its layout)."""
-    _run_prepare(raw, out or Path("data") / Path(protocol).stem, protocol, workers, export_matr_metadata)
+# where each dataset is published, for the message when its raw folder is missing
+_DOWNLOADS = {
+    "7scenes": ("7-Scenes", "https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/"),
+    "rgbdv2": ("rgbd-scenes-v2", "https://rgbd-dataset.cs.washington.edu/dataset/rgbd-scenes-v2/"),
+}
 
 
-@prepare_app.command("rgbdv2")
-def prepare_rgbdv2(
-    raw: Path = typer.Option(..., help="RGB-D Scenes V2 root (3DMatch-release or UW layout)"),
-    out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>)"),
-    protocol: str = typer.Option("rgbdv2", help="protocol card name or .toml path"),
-    workers: int = typer.Option(2, help="worker processes"),
-    export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
-):
-    """Prepare UW RGB-D Scenes V2."""
-    _run_prepare(raw, out or Path("data") / Path(protocol).stem, protocol, workers, export_matr_metadata)
+def _raw_folder(raw: Optional[Path], dataset: str) -> Path:
+    """--raw, else $I2PBENCH_DATA/<the dataset's usual folder name>; a missing folder is one line
+    saying where the dataset is downloaded."""
+    import os
+
+    folder, url = _DOWNLOADS.get(dataset, (None, None))
+    if raw is None:
+        root = os.environ.get("I2PBENCH_DATA")
+        if not root or folder is None:
+            _fail(f"give --raw DIR (the raw {dataset} folder)" + (f", or set I2PBENCH_DATA to the folder that holds "
+                                                                   f"{folder}/" if folder else ""))
+        raw = Path(root) / folder
+    if not raw.is_dir():
+        _fail(f"{raw}: does not exist" + (f"; download the dataset from {url} and unpack it there "
+                                           "(or point --raw / I2PBENCH_DATA at it)" if url else ""))
+    return raw
 
 
-@prepare_app.command("rgbd")
-def prepare_rgbd(
-    raw: Path = typer.Option(..., help="root holding <scene>/<sequence>/frame-XXXXXX.{color.png|color.jpg,depth.png,pose.txt}"),
-    protocol: str = typer.Option("rgbd", help="card (copy protocols/rgbd.toml, edit its [split] and depth lines)"),
-    out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>)"),
-    workers: int = typer.Option(2, help="worker processes"),
-    export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
-):
-    """Prepare your own RGB-D sequences (any scene / sequence names) with the 7-Scenes pair rule."""
-    _run_prepare(raw, out or Path("data") / Path(protocol).stem, protocol, workers, export_matr_metadata)
+def _prepare_command(dataset: str, default_protocol: str, doc: str, raw_help: str, protocol_help: str):
+    """One `prepare <dataset>` subcommand: the same options and code path for every raw format;
+    the protocol card decides the layout, split and pair rule."""
+
+    def command(
+        raw: Optional[Path] = typer.Option(None, help=raw_help),
+        protocol: str = typer.Option(default_protocol, help=protocol_help),
+        out: Optional[Path] = typer.Option(None, help="output folder (default data/<protocol>)"),
+        workers: int = typer.Option(2, help="worker processes"),
+        export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
+    ):
+        raw = _raw_folder(raw, dataset)
+        _run_prepare(raw, out or Path("data") / Path(protocol).stem, protocol, workers, export_matr_metadata)
+
+    command.__doc__ = doc
+    prepare_app.command(dataset)(command)
+
+
+_prepare_command("7scenes", "7scenes", "Prepare Microsoft 7-Scenes (or any data in its layout).",
+                 "7-Scenes root holding <scene>/seq-XX folders (default $I2PBENCH_DATA/7-Scenes)",
+                 "protocol card name or .toml path (7scenes, 7scenes-mini, ...)")
+_prepare_command("rgbdv2", "rgbdv2", "Prepare UW RGB-D Scenes V2.",
+                 "RGB-D Scenes V2 root, 3DMatch-release or UW layout (default $I2PBENCH_DATA/rgbd-scenes-v2)",
+                 "protocol card name or .toml path")
+_prepare_command("rgbd", "rgbd", "Prepare your own RGB-D sequences (any scene / sequence names) with the 7-Scenes "
+                 "pair rule.", "root holding <scene>/<sequence>/frame-XXXXXX.{color.png|color.jpg,depth.png,pose.txt}",
+                 "card (copy protocols/rgbd.toml, edit its [split] and depth lines)")
 
 
 @prepare_app.command("synthetic")
@@ -114,7 +136,7 @@ def prepare_synthetic(
     sequences: Optional[int] = typer.Option(None, help="sequences per room (card default 3)"),
     misregistration: bool = typer.Option(False, help="7-Scenes-like colour/depth offset"),
     workers: int = typer.Option(2, help="worker processes"),
-    figures: Optional[Path] = typer.Option(Path("reports/figures"), help="where to save the contact sheet"),
+    figures: Optional[Path] = typer.Option(None, help="where to save the contact sheet (default: OUT)"),
     export_matr_metadata: bool = typer.Option(False, help="also write metadata/*.pkl for the reference code"),
 ):
     """Render the built-in synthetic benchmark in the 7-Scenes layout, then prepare it."""
@@ -138,12 +160,11 @@ def prepare_synthetic(
     console.print(f"rendered {stats['frames']} frames ({stats['rendered']} new) in {stats['seconds']:.1f} s "
                   f"= {stats['frames_per_s']:.1f} frames/s -> {raw}")
     _run_prepare(raw, out, protocol, workers, export_matr_metadata)
-    if figures is not None:
-        from .figures import contact_sheet
+    from .figures import contact_sheet
 
-        path = contact_sheet(out, figures / f"{Path(protocol).stem}_contact_sheet.png",
-                             title=f"i2pbench {Path(protocol).stem} benchmark")
-        console.print(f"contact sheet: {path}")
+    path = contact_sheet(out, (figures or out) / f"{Path(protocol).stem}_contact_sheet.png",
+                         title=f"i2pbench {Path(protocol).stem} benchmark")
+    console.print(f"contact sheet: {path}")
 
 
 @app.command("protocols")
@@ -363,17 +384,28 @@ def list_matchers(
     console.print(table)
 
 
-def _run_options(param, checkpoint, occlusion, device, shard, out):
-    """Check the options shared by `predict` and `eval` before any prediction is made."""
+def _run_options(matcher, data, out, param, checkpoint, occlusion, device, shard):
+    """Check the options shared by `predict` and `eval` before any prediction is made, and fill
+    in what was left out (the one prepared folder, runs/<matcher>-<data>, the zoo's checkpoint),
+    saying what was chosen."""
+    from .defaults import DefaultError, choose_checkpoint, choose_data, choose_out
+    from .zoo import ZooError
+
     levels = _parse_occlusion(occlusion)
     _check_device(device)
     i, n = _parse_shard(shard)
-    if checkpoint is not None and not checkpoint.is_file():
-        _fail(f"--checkpoint {checkpoint}: " + ("is a directory, expected a file" if checkpoint.is_dir()
-                                                else "no such file"))
+    try:
+        data, said_data = choose_data(data)
+        out, said_out = choose_out(out, matcher, data)
+        checkpoint, said_ckpt = choose_checkpoint(checkpoint, matcher, data)
+    except (DefaultError, ZooError) as exc:
+        _fail(str(exc))
+    for said in (said_data, said_ckpt, said_out):
+        if said:
+            console.print(escape(said), soft_wrap=True)
     if out.exists() and not out.is_dir():
         _fail(f"--out {out}: exists and is not a folder")
-    return levels, (i, n), _parse_params(param)
+    return data, out, checkpoint, levels, (i, n), _parse_params(param)
 
 
 def _predict_levels(matcher, data, out, params, checkpoint, split, levels, device, shard, overwrite, fail_fast):
@@ -394,10 +426,12 @@ def _predict_levels(matcher, data, out, params, checkpoint, split, levels, devic
 
 
 _MATCHER_OPT = typer.Option(..., help="registered matcher name (see `i2pbench matchers`)")
-_DATA_OPT = typer.Option(..., help="prepared folder")
-_OUT_OPT = typer.Option(..., help="output folder (one run folder per occlusion level inside)")
+_DATA_OPT = typer.Option(None, help="prepared folder (default: the one prepared folder under data/)")
+_OUT_OPT = typer.Option(None, help="output folder, one run folder per occlusion level inside "
+                        "(default runs/<matcher>-<data>)")
 _PARAM_OPT = typer.Option([], "--param", help="matcher parameter key=value (repeatable)")
-_CKPT_OPT = typer.Option(None, help="weights for the matcher")
+_CKPT_OPT = typer.Option(None, help="weights for the matcher: a file or a zoo name (`i2pbench models`); "
+                         "default: the zoo's model for this matcher and card")
 _SPLIT_OPT = typer.Option("test", help="train, val or test")
 _OCC_OPT = typer.Option("0", help="comma-separated occlusion ratios, e.g. 0.2,0.4,0.6 (0 is always added)")
 _DEVICE_OPT = typer.Option("cpu", help="cpu or cuda")
@@ -408,13 +442,14 @@ _FAIL_FAST_OPT = typer.Option(False, help="stop at the first matcher error inste
 
 @app.command("predict")
 def predict_cmd(
-    matcher: str = _MATCHER_OPT, data: Path = _DATA_OPT, out: Path = _OUT_OPT, param: list[str] = _PARAM_OPT,
-    checkpoint: Optional[Path] = _CKPT_OPT, split: str = _SPLIT_OPT, occlusion: str = _OCC_OPT,
+    matcher: str = _MATCHER_OPT, data: Optional[Path] = _DATA_OPT, out: Optional[Path] = _OUT_OPT,
+    param: list[str] = _PARAM_OPT, checkpoint: Optional[str] = _CKPT_OPT, split: str = _SPLIT_OPT, occlusion: str = _OCC_OPT,
     device: str = _DEVICE_OPT, shard: Optional[str] = _SHARD_OPT, overwrite: bool = _OVERWRITE_OPT,
     fail_fast: bool = _FAIL_FAST_OPT,
 ):
     """Predict only (cached, resumable), for every occlusion level; `i2pbench evaluate --run` scores them."""
-    levels, shard_in, params = _run_options(param, checkpoint, occlusion, device, shard, out)
+    data, out, checkpoint, levels, shard_in, params = _run_options(matcher, data, out, param, checkpoint,
+                                                                   occlusion, device, shard)
     for run_dir in _predict_levels(matcher, data, out, params, checkpoint, split, levels, device, shard_in,
                                    overwrite, fail_fast):
         what = f"shard {shard_in[0]}/{shard_in[1]} of " if shard_in[1] > 1 else ""
@@ -423,8 +458,8 @@ def predict_cmd(
 
 @app.command("eval")
 def eval_cmd(
-    matcher: str = _MATCHER_OPT, data: Path = _DATA_OPT, out: Path = _OUT_OPT, param: list[str] = _PARAM_OPT,
-    checkpoint: Optional[Path] = _CKPT_OPT, split: str = _SPLIT_OPT, occlusion: str = _OCC_OPT,
+    matcher: str = _MATCHER_OPT, data: Optional[Path] = _DATA_OPT, out: Optional[Path] = _OUT_OPT,
+    param: list[str] = _PARAM_OPT, checkpoint: Optional[str] = _CKPT_OPT, split: str = _SPLIT_OPT, occlusion: str = _OCC_OPT,
     solver: str = typer.Option("opencv", help="opencv (the reference's P3P RANSAC) or pycolmap (LO-RANSAC)"),
     ransac_seeds: int = typer.Option(1, help="repeat PnP with K shuffled input orders; RR is the mean"),
     device: str = _DEVICE_OPT, shard: Optional[str] = _SHARD_OPT, overwrite: bool = _OVERWRITE_OPT,
@@ -432,7 +467,8 @@ def eval_cmd(
 ):
     """Predict (cached, resumable) then evaluate, for every occlusion level."""
     _check_run_options(solver, ransac_seeds)   # every option is checked before any prediction is made
-    levels, shard_in, params = _run_options(param, checkpoint, occlusion, device, shard, out)
+    data, out, checkpoint, levels, shard_in, params = _run_options(matcher, data, out, param, checkpoint,
+                                                                   occlusion, device, shard)
     for run_dir in _predict_levels(matcher, data, out, params, checkpoint, split, levels, device, shard_in,
                                    overwrite, fail_fast):
         if shard_in[1] > 1:
@@ -449,7 +485,7 @@ def register_cmd(
     intrinsics: str = typer.Option(..., help="3x3 text file, or fx,fy,cx,cy (pixels of this image)"),
     matcher: str = typer.Option(..., help="registered matcher name (see `i2pbench matchers`)"),
     out: Path = typer.Option(..., help="folder for pose.json, correspondences.png, projection.png"),
-    checkpoint: Optional[Path] = typer.Option(None, help="weights for the matcher"),
+    checkpoint: Optional[str] = typer.Option(None, help="weights for the matcher: a file or a zoo name (`i2pbench models`)"),
     param: list[str] = typer.Option([], "--param", help="matcher parameter key=value (repeatable)"),
     depth: Optional[Path] = typer.Option(None, help="16-bit depth PNG of the image (matchers that read depth)"),
     depth_scale: float = typer.Option(1000.0, help="raw depth units per metre (1000 = millimetres)"),
@@ -467,6 +503,13 @@ def register_cmd(
     _writable_output(out, "folder", overwrite, lambda d: (d / "pose.json").exists())
     if not (depth_scale > 0 and cloud_scale > 0):
         _fail("--depth-scale and --cloud-scale must be positive")
+    if checkpoint is not None:
+        from .zoo import ZooError, resolve_checkpoint
+
+        try:
+            checkpoint = resolve_checkpoint(checkpoint)
+        except ZooError as exc:
+            _fail(str(exc))
     try:
         res = register(image, cloud, intrinsics, matcher, out, params=_parse_params(param), checkpoint=checkpoint,
                        depth_path=depth, gt_pose_path=gt_pose, device=device,
@@ -557,7 +600,8 @@ def compare_cmd(
 
 @app.command("report")
 def report_cmd(
-    results: list[str] = typer.Option(..., help="result folder (eval --out, run or eval folder), optionally DIR:LABEL; repeatable"),
+    results: list[str] = typer.Option([], help="result folder (eval --out, run or eval folder), optionally DIR:LABEL; "
+                                      "repeatable (default: every evaluated run under runs/, one report per data folder)"),
     out: Path = typer.Option(Path("reports/latest"), help="folder for the .tex tables and .png figures"),
     reported: bool = typer.Option(False, help="add the published reference rows (7scenes / rgbdv2 protocols only)"),
     figures: bool = typer.Option(True, help="also draw the figures"),
@@ -575,11 +619,16 @@ def report_cmd(
 
     if boot < 100:
         _fail("--boot must be >= 100")
-    _writable_output(out, "folder", overwrite, lambda d: any(d.glob("*.tex")))
-    parsed = [(path, label or None) for path, label in map(_split_label, results)]
+    _writable_output(out, "folder", overwrite, lambda d: any(d.glob("*.tex")) or any(d.glob("*/*.tex")))
+    if results:
+        groups = {out: [(path, label or None) for path, label in map(_split_label, results)]}
+    else:
+        groups = _every_evaluated_run(out)
     try:
-        written = write_report(parsed, out, reported=reported, figures=figures, delta_against=delta_against, boot=boot,
-                               evaluation=parse_evaluation(evaluation))
+        written = []
+        for dest, parsed in groups.items():
+            written += write_report(parsed, dest, reported=reported, figures=figures, delta_against=delta_against,
+                                    boot=boot, evaluation=parse_evaluation(evaluation))
     except OSError as exc:
         _fail(f"--out {out}: {exc.strerror or exc}")
     except (ReportError, CompareError) as exc:
@@ -589,11 +638,35 @@ def report_cmd(
         console.print(f"wrote {p}")
 
 
+def _every_evaluated_run(out: Path) -> dict[Path, list]:
+    """`report` without --results: every evaluated run under runs/, labelled by its folder, one
+    report per prepared folder (rows on different data never share a table)."""
+    import json
+
+    from .defaults import RUNS_ROOT, evaluated_runs
+
+    runs = evaluated_runs()
+    if not runs:
+        _fail(f"no evaluated run under {RUNS_ROOT}/ (run `i2pbench eval --matcher NAME` first), or give --results")
+    by_data: dict[str, list] = {}
+    for run in runs:
+        first = next(iter(sorted(run.glob("occlusion-*/run.json"))))
+        data = Path(json.loads(first.read_text())["config"]["data"]).name
+        by_data.setdefault(data, []).append((run, str(run.relative_to(RUNS_ROOT))))
+    console.print(f"reporting {len(runs)} evaluated run(s) under {RUNS_ROOT}/: "
+                  + "; ".join(f"{d}: {', '.join(label for _, label in rs)}" for d, rs in by_data.items()), soft_wrap=True)
+    if len(by_data) == 1:
+        return {out: next(iter(by_data.values()))}
+    return {out / d: rs for d, rs in by_data.items()}
+
+
 @app.command("train")
 def train_cmd(
-    name: str = typer.Argument(..., help="trainable matcher (teacher, ...)"),
-    data: Path = typer.Option(..., help="prepared folder (its train split is used; val for validation)"),
-    out: Path = typer.Option(..., help="run folder: checkpoint.pt, model.pt, train_log.csv, val.csv"),
+    name: str = typer.Argument(..., help="trainable matcher (teacher, teamatch, fcgf-2d3d, ...)"),
+    data: Optional[Path] = typer.Option(None, help="prepared folder (its train split is used; val for validation); "
+                                        "default: the one prepared folder under data/"),
+    out: Optional[Path] = typer.Option(None, help="run folder: checkpoint.pt, model.pt, train_log.csv, val.csv "
+                                       "(default runs/<name>-<data>)"),
     preset: str = typer.Option("cpu", help="model preset (cpu, paper, paper-rgbdv2, ...)"),
     max_steps: int = typer.Option(0, help="stop after this many updates (0 = the preset's epochs)"),
     epochs: int = typer.Option(0, help="override the preset's number of epochs"),
@@ -607,7 +680,9 @@ def train_cmd(
     checkpoint_every: int = typer.Option(0, help="steps between checkpoints (0 = preset)"),
     val_every: int = typer.Option(0, help="validate every N epochs (0 = preset)"),
     val_pairs: int = typer.Option(-1, help="validation pairs (-1 = preset, 0 = none)"),
-    init: Optional[Path] = typer.Option(None, help="start from this checkpoint's weights (e.g. a teacher for teamatch)"),
+    init: Optional[str] = typer.Option(None, help="start from this checkpoint's weights: a file or a zoo name "
+                                       "(teamatch default: the zoo's teacher for the card)"),
+    scratch: bool = typer.Option(False, help="teamatch: start from random weights instead of the zoo's teacher"),
     ablation: Optional[str] = typer.Option(None, help="named ablation, e.g. losses=corr+pose, split=random, modes=image"),
     precision: str = typer.Option("fp32", help="forward arithmetic: fp32 (reference) or bf16 (autocast, float32 weights); "
                                   "a resumed run keeps its own"),
@@ -625,6 +700,21 @@ def train_cmd(
                             ("--snapshot-every", snapshot_every), ("--warmup-steps", warmup_steps)):
         if value < 0:
             _fail(f"{opt_name} must be >= 0, got {value}")
+    from .defaults import DefaultError, choose_data, choose_out, init_for_training
+    from .zoo import ZooError
+
+    try:
+        data, said_data = choose_data(data)
+        out, said_out = choose_out(out, name, data)
+        init, said_init = init_for_training(name, init, data, scratch)
+    except (DefaultError, ZooError) as exc:
+        _fail(str(exc))
+    if scratch and init is not None:
+        _fail("--scratch and --init contradict each other")
+    if int(__import__("os").environ.get("RANK", "0")) == 0:
+        for said in (said_data, said_init, said_out):
+            if said:
+                console.print(escape(said), soft_wrap=True)
     try:
         task_cls = trainer_task(name)
         params = _parse_params(param)
@@ -660,6 +750,128 @@ def train_cmd(
         console.print(f"stopped by {name} at step {summary['end_step']} (checkpoint and model.pt written); "
                       "continue with the same command and --resume")
         raise typer.Exit(128 + int(signal.Signals[name]))
+
+
+@app.command("models")
+def models_cmd(
+    check: bool = typer.Option(False, help="also verify every file's sha256"),
+):
+    """The model zoo (checkpoints/zoo.toml): shipped checkpoints by name, the cards they are the
+    default for, and their headline metrics. Use a name with --checkpoint."""
+    from .zoo import ZooError, load_zoo, zoo_path
+
+    try:
+        zoo = load_zoo()
+    except ZooError as exc:
+        _fail(str(exc))
+    if not zoo:
+        _fail(f"no zoo manifest at {zoo_path()}")
+    table = Table(title=f"model zoo ({zoo_path()})")
+    table.add_column("name", no_wrap=True)
+    for col in ("matcher", "trained on", "steps", "CPU h", "RR % (card)"):
+        table.add_column(col, justify="right" if col in ("steps", "CPU h") else "left")
+    defaults: dict[str, list[str]] = {}
+    for e in zoo.values():
+        if check:
+            try:
+                e.verified_path()
+            except ZooError as exc:
+                _fail(str(exc))
+        rr = "; ".join(f"{m['rr']:.1f} ({card})" for card, m in e.metrics.items() if "rr" in m) or "--"
+        table.add_row(e.name, e.matcher, e.trained_on, f"{e.steps:,}", f"{e.cpu_hours:.2f}", rr)
+        for card in e.default_for:
+            defaults.setdefault(card, []).append(f"{e.matcher} -> {e.name}")
+    console.print(table)
+    for card, items in defaults.items():
+        console.print(f"default on {card}: " + ", ".join(items), soft_wrap=True)
+    if check:
+        console.print(f"all {len(zoo)} files present with their recorded sha256")
+
+
+@experiment_app.command("run")
+def experiment_run_cmd(
+    file: Path = typer.Argument(..., help="experiments/*.toml"),
+    time_budget: float = typer.Option(0.0, help="minutes of training for this invocation (0 = no limit); "
+                                      "run the same command again to continue"),
+    parallel: int = typer.Option(1, help="arms trained at once (give each threads = 1 on 2 cores)"),
+    dry_run: bool = typer.Option(False, help="print the commands and run nothing"),
+):
+    """Train every arm and seed of an experiment (resumable), evaluate, and report (runs/<name>/)."""
+    import subprocess
+
+    from .experiment import ExperimentError, load_experiment, run_experiment
+
+    if parallel < 1 or not (0 <= time_budget < float("inf")):
+        _fail("--parallel must be >= 1 and --time-budget a number of minutes >= 0")
+    try:
+        exp = load_experiment(file)
+        finished = run_experiment(exp, time_budget, parallel, dry_run, echo=lambda t: console.print(escape(t),
+                                                                                                    soft_wrap=True))
+    except ExperimentError as exc:
+        _fail(str(exc))
+    except subprocess.CalledProcessError as exc:
+        _fail(f"step failed (exit {exc.returncode}): {' '.join(map(str, exc.cmd))}")
+    if not finished:
+        raise typer.Exit(3)
+
+
+@experiment_app.command("list")
+def experiment_list_cmd(folder: Path = typer.Option(Path("experiments"), help="folder of experiment files")):
+    """The experiment files and their arms."""
+    from .experiment import ExperimentError, load_experiment
+
+    table = Table(title=f"experiments in {folder}/")
+    for col in ("file", "arms (trainer, steps, seeds)", "description"):
+        table.add_column(col)
+    for path in sorted(folder.glob("*.toml")):
+        try:
+            exp = load_experiment(path)
+        except ExperimentError as exc:
+            table.add_row(path.name, f"[red]{escape(str(exc))}", "")
+            continue
+        arms = "; ".join(f"{a.name} ({a.trainer}, {a.max_steps}, {','.join(map(str, a.seeds))})" for a in exp.arms)
+        table.add_row(path.name, arms, exp.description)
+    console.print(table)
+
+
+@results_app.command("add")
+def results_add_cmd(
+    run: Path = typer.Option(..., help="an evaluated `i2pbench eval --out` folder"),
+    name: str = typer.Option(..., help="the row's name (a zoo model's name for a zoo checkpoint)"),
+    root: Path = typer.Option(Path("results"), help="results folder (rows go to ROOT/<card>/<name>/)"),
+    evaluation: Optional[str] = typer.Option(None, help="which evaluation of runs that hold several (e.g. ransac_seeds=5)"),
+    overwrite: bool = typer.Option(False, help="replace a row of that name"),
+):
+    """Copy a run's evaluation (run.json, eval.json, summary.json, results.csv; no predictions) into results/."""
+    from .report import ReportError, parse_evaluation
+    from .results import add_results
+
+    try:
+        for p in add_results(run, name, root, parse_evaluation(evaluation), overwrite):
+            console.print(f"wrote {p}")
+    except (ReportError, OSError) as exc:
+        _fail(str(exc))
+
+
+@results_app.command("build")
+def results_build_cmd(
+    root: Path = typer.Option(Path("results"), help="committed results (ROOT/<card>/<row>/occlusion-*/)"),
+    out: Path = typer.Option(Path("reports"), help="pages go to OUT/<card>/README.md with their tables and figures"),
+    figures: bool = typer.Option(True, help="also draw the figures"),
+    readme: Optional[Path] = typer.Option(Path("README.md"), help="README whose results block is rewritten "
+                                          "from the pages' headline rows"),
+):
+    """Regenerate every benchmark page (reports/<card>/) and the README's results table from the committed results."""
+    from .compare import CompareError
+    from .report import ReportError
+    from .results import build_pages
+
+    try:
+        written = build_pages(root, out, figures, readme if readme and readme.is_file() else None)
+    except (ReportError, CompareError, OSError) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {len(written)} files under {out}/: "
+                  + ", ".join(sorted({str(p.parent) for p in written})))
 
 
 @app.command("plot-training")

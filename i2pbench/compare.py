@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .entries import ReportError, check_protocols, find_entries
 from .results_schema import COMPARED
 
 
@@ -33,7 +34,6 @@ class Side:
 def load_side(runs: list[Path], label: str, evaluation: dict[str, str] | None = None) -> Side:
     import pandas as pd
 
-    from .report import check_protocols, find_entries
 
     entries = [e for r in runs for e in find_entries(Path(r), evaluation=evaluation)]
     levels = {e.occlusion for e in entries}
@@ -83,7 +83,6 @@ def compare(a_runs: list[Path], b_runs: list[Path], boot: int = 2000, seed: int 
         CompareError: the sides were evaluated on different protocols / splits / folders, or share
             no pair.
     """
-    from .report import ReportError, check_protocols, find_entries
 
     try:
         a, b = load_side(a_runs, labels[0], evaluation), load_side(b_runs, labels[1], evaluation)

@@ -23,8 +23,15 @@ import numpy as np
 from .console import progress_bar
 from .files import FrameError, atomic_write_bytes, atomic_write_json, atomic_write_text
 from .loader import PairInputError, PreparedPairs
-from .metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_ratio, rmse_m, rotation_error_deg,
-                      rotation_error_raw_deg, translation_error_m)
+from .metrics import (
+    correspondence_residuals_m,
+    inlier_ratio,
+    patch_inlier_ratio,
+    rmse_m,
+    rotation_error_deg,
+    rotation_error_raw_deg,
+    translation_error_m,
+)
 from .pose import solve
 from .predict import load_prediction
 from .results_schema import COLUMNS, aggregate, failed_row, headline_mean

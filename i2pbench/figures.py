@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import project_points, transform_points
 from .files import depth_to_metres, read_color, read_depth_raw
+from .geometry import project_points, transform_points
 from .types import Intrinsics
 
 

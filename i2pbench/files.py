@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-# Kinect-style depth: 0 and 65535 both mean "no measurement" (PROTOCOL.md section 1).
+# Kinect-style depth: 0 and 65535 both mean "no measurement" (docs/protocol.md section 1).
 DEPTH_INVALID_VALUES = (0, 65535)
 RIGID_TOLERANCE = 1e-2  # |R^T R - I| and |det R - 1| bound; 7-Scenes poses are rigid to ~4e-4
 

@@ -23,7 +23,7 @@ def backproject_depth(
     """Back-project valid depth pixels into the camera frame.
 
     Uses the integer pixel row and column (the reference's numpy back-projection divides the row
-    with float division: PROTOCOL.md section 4, BUG; we use the correct integer row).
+    with float division: docs/protocol.md section 4, BUG; we use the correct integer row).
 
     Args:
         depth_m: (H, W) float32 depth in metres, 0 where invalid.

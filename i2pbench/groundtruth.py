@@ -1,4 +1,4 @@
-"""Ground-truth pixel-point correspondences (PROTOCOL.md section 4), shared by metrics and training."""
+"""Ground-truth pixel-point correspondences (docs/protocol.md section 4), shared by metrics and training."""
 
 from __future__ import annotations
 

@@ -13,7 +13,7 @@ from .manifest import read_pairs
 from .protocol import Protocol, load_protocol
 from .types import Intrinsics, Pair, Target
 
-OCCLUSION_RADIUS_M = 0.15  # TEAMATCH.md: delete all points within 15 cm of a random point
+OCCLUSION_RADIUS_M = 0.15  # docs/teamatch.md: delete all points within 15 cm of a random point
 
 
 def stable_seed(*parts) -> int:
@@ -32,7 +32,7 @@ def random_subset(points: np.ndarray, max_points: int, rng: np.random.Generator 
 
 def occlude(points: np.ndarray, ratio: float, seed: int, radius_m: float = OCCLUSION_RADIUS_M) -> np.ndarray:
     """Remove local structure: repeatedly delete every point within ``radius_m`` of a random
-    remaining point until at least ``ratio`` of the points are gone (TEAMATCH.md).
+    remaining point until at least ``ratio`` of the points are gone (docs/teamatch.md).
 
     Args:
         points: (N, 3) cloud.

@@ -1,4 +1,4 @@
-"""The field's metrics (PROTOCOL.md section 5): IR, FMR, RR, RRE, RTE, PIR.
+"""The field's metrics (docs/protocol.md section 5): IR, FMR, RR, RRE, RTE, PIR.
 
 Per-pair values here; aggregation (per scene, then the mean over scenes) is in evaluate.
 """

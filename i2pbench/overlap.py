@@ -1,6 +1,6 @@
 """Image-to-fragment overlap, the quantity pairs are selected by.
 
-Definition (a protocol parameter set, PROTOCOL.md section 2): the fraction of the image's valid
+Definition (a protocol parameter set, docs/protocol.md section 2): the fraction of the image's valid
 back-projected depth pixels that have a fragment point within ``radius_m`` once the fragment is
 moved into the camera frame by ``cam_from_cloud``. With ``pixel_stride > 1`` the fraction is taken
 over the strided pixel grid (every k-th row and column); on the shared real frames stride 2

@@ -1,4 +1,4 @@
-"""Patch-level ground truth (PROTOCOL.md section 4; the matr-reference fixture README 4.5-4.7).
+"""Patch-level ground truth (docs/protocol.md section 4; the matr-reference fixture README 4.5-4.7).
 
 Image patches: three levels on a coarse grid (24x32 over 480x640 by default: 20x20 px patches,
 then 40x40, then 80x80, i.e. 768 + 192 + 48 = 1008 nodes with global indices level by level);

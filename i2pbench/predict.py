@@ -136,7 +136,7 @@ def predict(
     Args:
         data: prepared folder. matcher: registered matcher name, or a Matcher instance (not yet set up).
         out: run folder.
-        params: matcher parameters. occlusion: cloud occlusion ratio (TEAMATCH.md).
+        params: matcher parameters. occlusion: cloud occlusion ratio (docs/teamatch.md).
         checkpoint: weights file handed to the matcher as ``checkpoint`` (hashed into run.json).
         shard: (i, n) - this process handles pairs i, i + n, i + 2n, ...
 

@@ -39,11 +39,20 @@ import numpy as np
 
 from .console import progress_bar
 from .datasets import discover
-from .geometry import backproject_depth, invert_rigid
 from .files import (
-    FrameError, atomic_save_npy, atomic_write_bytes, atomic_write_json, atomic_write_text,
-    depth_to_metres, file_sha256, format_matrix, read_color, read_depth_raw, read_pose,
+    FrameError,
+    atomic_save_npy,
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    depth_to_metres,
+    file_sha256,
+    format_matrix,
+    read_color,
+    read_depth_raw,
+    read_pose,
 )
+from .geometry import backproject_depth, invert_rigid
 from .overlap import FragmentIndex
 from .protocol import Protocol
 from .protocol_spec import DatasetSpec, PairRule

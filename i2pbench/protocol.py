@@ -12,14 +12,23 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .protocol_spec import (CardError, DatasetSpec, EvaluationSpec, InputSpec, PairRule, SplitSpec, SyntheticSpec,
-                            parse_card)
+import tomllib
+
+from .protocol_spec import (
+    CardError,
+    DatasetSpec,
+    EvaluationSpec,
+    InputSpec,
+    PairRule,
+    SplitSpec,
+    SyntheticSpec,
+    parse_card,
+)
 
 
 @dataclass(frozen=True)

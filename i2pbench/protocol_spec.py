@@ -190,7 +190,7 @@ class SyntheticSpec:
 
 @dataclass(frozen=True)
 class PairRule:
-    """``[pairs]``: how fragments and image-fragment pairs are built (PROTOCOL.md, "Data")."""
+    """``[pairs]``: how fragments and image-fragment pairs are built (docs/protocol.md, "Data")."""
 
     fragment_frames: int = _help("consecutive valid frames fused per fragment", default=25)
     drop_partial_window: bool = _help("a trailing shorter window is dropped (and counted)", default=True)

@@ -27,9 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
+from .files import (
+    FrameError,
+    atomic_write_json,
+    depth_to_metres,
+    file_sha256,
+    parse_matrix_text,
+    read_color,
+    read_depth_raw,
+)
 from .geometry import invert_rigid, project_points, transform_points
-from .files import (FrameError, atomic_write_json, depth_to_metres, file_sha256, parse_matrix_text, read_color,
-                 read_depth_raw)
 from .metrics import correspondence_residuals_m, inlier_ratio, rotation_error_deg, translation_error_m
 from .pose import MIN_CORRESPONDENCES, solve
 from .report_figures import _plt

@@ -10,167 +10,21 @@ different protocol versions are refused.
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from .compare import compare
+from .entries import Entry, ReportError, check_protocols, find_entries, parse_evaluation, run_evaluation  # noqa: F401 (re-exported)
 from .files import atomic_write_text
 
-# published reference rows (mean over scenes, %), PROTOCOL.md and the TeaMatch paper; shown only beside
+# published reference rows (mean over scenes, %), docs/protocol.md and the TeaMatch paper; shown only beside
 # entries whose headline is the mean over scenes
 REPORTED = {
     "7scenes": [("2D3D-MATR (reported)", {"ir": 50.1, "fmr": 92.1, "rr": 75.8}),
                 ("TeaMatch (reported)", {"ir": 54.6, "fmr": 92.9, "rr": 85.2, "pir": 86.9})],
     "rgbdv2": [("2D3D-MATR (reported)", {"ir": 32.4, "fmr": 90.8, "rr": 56.4})],
 }
-
-
-class ReportError(Exception):
-    pass
-
-
-@dataclass
-class Entry:
-    """One evaluated run: a method at one occlusion level."""
-
-    label: str
-    summary: dict
-    eval_dir: Path
-
-    @property
-    def occlusion(self) -> float:
-        return float(self.summary["occlusion"])
-
-    @property
-    def oracle(self) -> bool:
-        return bool(self.summary.get("oracle"))
-
-    @cached_property
-    def run_info(self) -> dict:
-        """The run's ``run.json``, read once ({} when it is missing or unreadable)."""
-        try:
-            return json.loads((self.eval_dir.parent / "run.json").read_text())
-        except (OSError, ValueError):
-            return {}
-
-    @property
-    def query_depth(self) -> bool:
-        """The matcher was given the query depth (run.json; a run written before the field: False)."""
-        return bool(self.run_info.get("query_depth"))
-
-    @property
-    def aggregate(self) -> str:
-        """The card's headline mean (``evaluation.aggregate``; summaries before it: over scenes)."""
-        return self.summary.get("aggregate", "mean-over-scenes")
-
-    @property
-    def mean(self) -> dict:
-        """The headline means of the metrics (fractions; RRE degrees, RTE metres)."""
-        return self.summary.get("mean") or self.summary["mean_over_scenes"]
-
-
-def _method_label(s: dict) -> str:
-    m = s["matcher"]
-    params = {k: v for k, v in m["params"].items() if k not in ("checkpoint",)}
-    extra = ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
-    return m["name"] + (f" ({extra})" if extra else "")
-
-
-def _matches(have: dict, want: dict[str, str]) -> bool:
-    """Whether evaluation settings ``have`` (an eval.json) hold every ``want`` value (numbers compared as numbers)."""
-    for k, v in want.items():
-        if k not in have:
-            return False
-        h = have[k]
-        if isinstance(h, (int, float)) and not isinstance(h, bool):
-            try:
-                if float(v) != float(h):
-                    return False
-            except ValueError:
-                return False
-        elif str(h) != v:
-            return False
-    return True
-
-
-def parse_evaluation(text: str | None) -> dict[str, str] | None:
-    """``solver=opencv,ransac_seeds=5`` -> {"solver": "opencv", "ransac_seeds": "5"} (None stays None)."""
-    if text is None:
-        return None
-    out = {}
-    for item in text.split(","):
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ReportError(f"--evaluation {text!r}: expected key=value[,key=value] (e.g. ransac_seeds=5)")
-        out[key.strip()] = value.strip()
-    return out
-
-
-def run_evaluation(run: Path, evaluation: dict[str, str] | None = None) -> Path:
-    """The one evaluation of a run folder that a report or a comparison quotes: the only one, or
-    the one whose settings (``eval.json``) match ``evaluation``. A run with several evaluations
-    and none named is refused, listing them: which one is quoted is never guessed (a newest-first
-    rule once swapped 5-order RR for 1-order RR after an unrelated re-run of ``eval``)."""
-    settings = {p.parent: json.loads((p.parent / "eval.json").read_text())
-                for p in sorted(run.glob("eval-*/summary.json")) if (p.parent / "eval.json").is_file()}
-    found = [e for e, have in settings.items() if not evaluation or _matches(have, evaluation)]
-    if not found:
-        named = f" with {','.join(f'{k}={v}' for k, v in evaluation.items())}" if evaluation else ""
-        raise ReportError(f"{run}: no evaluation{named} found (run `i2pbench eval` or `i2pbench evaluate` first)")
-    if len(found) > 1:
-        listed = "; ".join(f"{e.name} (solver={settings[e].get('solver')},ransac_seeds={settings[e].get('ransac_seeds')})"
-                           for e in found)
-        raise ReportError(f"{run} has {len(found)} evaluations ({listed}); name the one to quote with "
-                          "--evaluation, e.g. --evaluation ransac_seeds=5")
-    return found[0]
-
-
-def find_entries(path: Path, label: str | None = None, evaluation: dict[str, str] | None = None) -> list[Entry]:
-    """Eval folders under ``path``: an eval folder itself, a run folder (its evaluation, see
-    :func:`run_evaluation`) or an ``i2pbench eval --out`` folder (each occlusion level's run)."""
-    path = Path(path)
-    if (path / "summary.json").is_file() and (path / "eval.json").is_file():
-        evals = [path]
-    elif (path / "run.json").is_file():
-        evals = [run_evaluation(path, evaluation)]
-    else:
-        evals = []
-        for run in sorted(path.glob("occlusion-*")):
-            evals += [e.eval_dir for e in find_entries(run, evaluation=evaluation)]
-    if not evals:
-        raise ReportError(f"{path}: no evaluation found (run `i2pbench eval` or `i2pbench evaluate` first)")
-    out = []
-    for e in evals:
-        s = json.loads((e / "summary.json").read_text())
-        out.append(Entry(label or _method_label(s), s, e))
-    return out
-
-
-def _run_data(e: Entry) -> str | None:
-    """The prepared folder an entry's predictions were made on (its run.json)."""
-    return e.run_info.get("config", {}).get("data")
-
-
-def check_protocols(entries: list[Entry]) -> dict:
-    """Rows may stand side by side only when they measured the same thing: one protocol and
-    version, one card content (input hash), one split and one prepared folder."""
-    protos = {(e.summary["protocol"]["name"], e.summary["protocol"]["version"]) for e in entries}
-    if len(protos) > 1:
-        raise ReportError("refusing to put rows from different protocols side by side: "
-                          + ", ".join(f"{n} v{v}" for n, v in sorted(protos)))
-    for what, value in (("card contents (input hash)", lambda e: e.summary["protocol"].get("input_hash")),
-                        ("splits", lambda e: e.summary.get("split")),
-                        ("headline means (evaluation.aggregate)", lambda e: e.aggregate), ("data folders", _run_data)):
-        seen: dict = {}
-        for e in entries:
-            seen.setdefault(value(e), []).append(e)
-        if len(seen) > 1:
-            listed = "; ".join(f"{k}: {', '.join(str(x.eval_dir) for x in v[:2])}" for k, v in seen.items())
-            raise ReportError(f"refusing to put rows with different {what} side by side ({listed})")
-    return entries[0].summary["protocol"]
 
 
 def _centre(v):
@@ -238,14 +92,16 @@ def _pct(v):
 
 def write_report(results: list[tuple[Path, str | None]], out: str | Path, reported: bool = False,
                  figures: bool = True, delta_against: str | None = None, boot: int = 2000,
-                 evaluation: dict[str, str] | None = None) -> list[Path]:
+                 evaluation: dict[str, str] | None = None, correspondences: bool = True) -> list[Path]:
     """Write the tables (and figures) for the given result folders. Returns the written paths.
 
     Folders given the same label are runs of one method (training seeds, for example): every
     cell is then their mean $\\pm$ std. ``delta_against`` names the label every other method is
     compared with (:func:`i2pbench.compare.compare`: paired differences over pairs with bootstrap
     95 % intervals, seeds resampled too) in ``table_delta.tex``. ``evaluation`` picks the evaluation
-    of run folders that hold several (see :func:`run_evaluation`).
+    of run folders that hold several (see :func:`run_evaluation`). ``correspondences`` draws each
+    method's matches on its first pair (it reads the predictions and the image, so committed
+    results without them pass False).
     """
     out = Path(out)
     entries = [e for path, label in results for e in find_entries(path, label, evaluation)]
@@ -330,8 +186,7 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     # Table 9: efficiency
     rows = []
     for es in base.values():
-        ckpt = es[0].summary["matcher"].get("checkpoint")
-        size = Path(ckpt).stat().st_size / 2**20 if ckpt and Path(ckpt).is_file() else None
+        size = _checkpoint_mb(es[0].summary["matcher"].get("checkpoint"))
         rows.append((_row_name(es[0]), [mos(es, "rr"), cell(es, lambda e: e.summary.get("matcher_time_s_median"), 1000.0),
                                         size, cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0)], es[0].oracle))
     save("table9_efficiency.tex", _table(f"Efficiency, {_tex_escape(proto_txt)}: RR (\\%), median matcher time per "
@@ -346,7 +201,7 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
 
         written.append(occlusion_curves(entries, out / "occlusion.png"))
         written.append(error_cdfs([es[0] for es in base.values()], out / "rre_rte_cdf.png"))
-        for es in base.values():
+        for es in base.values() if correspondences else ():
             written.append(correspondence_view(es[0], out / f"correspondences_{_slug(es[0].label)}.png"))
     return written
 
@@ -355,8 +210,6 @@ def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], 
                 baseline: str, proto_txt: str, boot: int = 2000) -> str:
     """Each method minus ``baseline`` (IR and RR, points, mean over pairs) at every occlusion level
     both have, with the paired bootstrap 95 % interval; an interval that excludes 0 is bold."""
-    from .compare import compare
-
     lines = [r"\begin{table}[t]", r"\centering",
              rf"\caption{{Difference to {_tex_escape(baseline)} (points, mean over pairs) with 95\% bootstrap "
              rf"intervals over pairs and seeds, {_tex_escape(proto_txt)}; bold: the interval excludes 0.}}",
@@ -379,6 +232,17 @@ def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], 
             lines.append(f"{_tex_escape(m)} & {metric.upper()} & " + " & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(lines) + "\n"
+
+
+def _checkpoint_mb(ckpt: str | None) -> float | None:
+    """A row's checkpoint size in MB: the path as recorded, else (a relative path such as
+    ``checkpoints/x.pt`` read from another folder) the same path in the repository."""
+    if not ckpt:
+        return None
+    for p in (Path(ckpt), Path(__file__).resolve().parents[1] / ckpt):
+        if p.is_file():
+            return p.stat().st_size / 2**20
+    return None
 
 
 def _slug(text: str) -> str:

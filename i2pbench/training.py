@@ -209,28 +209,26 @@ def stop_requests(signals: tuple = (signal.SIGINT, signal.SIGTERM)):
             signal.signal(s, h)
 
 
-# Settings added to a task's configuration after runs were saved without them, with the value that
-# reproduces how those runs trained: a checkpoint lacking one resumes when the setting is at that
-# value (e.g. `--param pose_min_inlier_ratio=0` for a TeaMatch run saved before the pose gate).
-LEGACY_CONFIG_VALUES = {("teamatch", "pose_min_inlier_ratio"): 0.0}
-
-
-def config_mismatch(saved: dict | None, now: dict) -> str | None:
+def config_mismatch(saved: dict | None, now: dict, legacy: dict | None = None) -> str | None:
     """None when a checkpoint's configuration ``saved`` is the run's ``now``; else why not (the
-    settings that differ, and for a setting the checkpoint predates, the value to resume with)."""
+    settings that differ, and for a setting the checkpoint predates, the value to resume with).
+
+    ``legacy`` is the task's ``legacy_config_values``: {(section, key): value} for settings added
+    after runs were saved without them, with the value that reproduces how those runs trained; a
+    checkpoint lacking one resumes when the setting is at that value."""
     if saved == now:
         return None
     if not isinstance(saved, dict):
         return "the checkpoint holds no configuration"
     now = {k: dict(v) if isinstance(v, dict) else v for k, v in now.items()}
     hints = []
-    for (section, key), legacy in LEGACY_CONFIG_VALUES.items():
+    for (section, key), value in (legacy or {}).items():
         old, new = saved.get(section), now.get(section)
         if isinstance(old, dict) and isinstance(new, dict) and key not in old and key in new:
-            if new[key] == legacy:
+            if new[key] == value:
                 del new[key]
             else:
-                hints.append(f"it predates {key}: resume with --param {key}={legacy}")
+                hints.append(f"it predates {key}: resume with --param {key}={value}")
     if saved == now:
         return None
     diff = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
@@ -339,65 +337,21 @@ class Trainer:
 
     # -- the loop -------------------------------------------------------------------------------
     def run(self, resume: bool = False) -> dict:
+        """Train from step 0 or (``resume``) from OUT/checkpoint.pt to the planned end, a time
+        budget or a stop signal; returns a summary (steps, skipped samples and updates, why it
+        stopped, the files)."""
         self._init_distributed()
         if self.s.threads:
             torch.set_num_threads(self.s.threads)
-        ck_path = self.out / "checkpoint.pt"
-        ckpt = None
-        if ck_path.is_file():
-            if not resume:
-                raise FileExistsError(f"{self.out} already holds a run; pass --resume to continue it or use another --out")
-            ckpt = load_torch_file(ck_path, what="training checkpoint")   # weights-only, never code
-            why = config_mismatch(ckpt.get("config"), self.task.config())
-            if why:
-                raise ValueError(f"{ck_path} was trained with another configuration ({why}):\n  "
-                                 f"{ckpt.get('config')}\nnow:\n  {self.task.config()}")
-            # what may change between chunks of one run; the rest (lr, seed, batch, precision, ...)
-            # is the run's own and comes from its checkpoint
-            self.s = TrainSettings(**(ckpt["settings"] | {k: getattr(self.s, k) for k in
-                                                          ("max_steps", "epochs", "workers", "threads",
-                                                           "val_pairs", "val_every_epochs", "time_budget_s",
-                                                           "snapshot_every")}))
-        warning = bf16_speed_warning(self.s.precision, self.device)
-        if warning and self.rank == 0:
-            print(warning, file=sys.stderr, flush=True)
-        torch.manual_seed(self.s.seed)
-        if ckpt is not None:
-            self.task_state = ckpt["state"]
-        else:
-            self.task_state = self.task.prepare_state()
-        self.task.load_state(self.task_state)
-        model = self.task.build_model()
-        if ckpt is None and hasattr(self.task, "initialize"):
-            self.task.initialize(model)   # e.g. fine-tuning from another checkpoint (fresh runs only)
-        model = model.to(self.device)
-        prepare_for_precision(model, self.s.precision)
-        opt = torch.optim.Adam(model.parameters(), lr=self.s.lr, weight_decay=self.s.weight_decay)
-        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1, gamma=self.s.lr_decay)
-        start, log_rows = 0, 0
-        if ckpt is not None:
-            model.load_state_dict(ckpt["model"])
-            opt.load_state_dict(ckpt["optimizer"])
-            sched.load_state_dict(ckpt["scheduler"])
-            start, log_rows = int(ckpt["step"]), int(ckpt["log_rows"])
-        net = model
-        if self.world > 1:
-            net = torch.nn.parallel.DistributedDataParallel(model)
-        # the run folder is made only now: a run refused above (a bad --init, a configuration
-        # mismatch, a failed calibration) leaves nothing behind
-        self.out.mkdir(parents=True, exist_ok=True)
-        if self.rank == 0:
-            atomic_write_json(self.out / "run.json", {"task": self.task.name, "config": self.task.config(),
-                                                      "settings": asdict(self.s), "world_size": self.world,
-                                                      "state": self.task_state})
+        ckpt = self._restore(resume)
+        model, net, opt, sched, start, log_rows = self._build(ckpt)
         log_path = self.out / "train_log.csv"
         if self.rank == 0:
             self._truncate_log(log_path, log_rows)
         end = self.total_steps()
         spe = self.steps_per_epoch()
         per_rank = self.s.batch // self.world
-        plan = self.plan(start, end)
-        data = _StepSamples(self.task, plan)
+        data = _StepSamples(self.task, self.plan(start, end))
         loader = torch.utils.data.DataLoader(data, batch_size=per_rank, shuffle=False, collate_fn=_collate,
                                              num_workers=self.s.workers,
                                              multiprocessing_context="spawn" if self.s.workers else None,
@@ -409,40 +363,14 @@ class Trainer:
         done = start
         with progress, stop_requests() as stop:
             bar = progress.add_task(f"train {self.task.name}", total=end, completed=start, info="")
-            step = start
             for items in loader if start < end else []:
                 step = items[0][0]
                 epoch = step // spe
-                model.train()
-                opt.zero_grad(set_to_none=True)
-                terms_sum: dict[str, float] = {}
-                bad = 0
-                for _, batch, err, sample_seed in items:
-                    # the loss's draws follow the sample (global slot), not the rank: R processes
-                    # with batch B draw exactly what one process with batch B draws
-                    gen = torch.Generator().manual_seed(stable_seed("loss", sample_seed))
-                    if batch is None:
-                        bad += 1
-                        loss = sum(p.sum() for p in model.parameters()) * 0.0  # still joins the all-reduce
-                        terms = {"loss": loss}
-                    else:
-                        with autocast(self.s.precision, self.device):
-                            feats = net(*self.task.forward_inputs(batch, self.device))
-                        feats = to_float32(feats)
-                        terms = self.task.loss(feats, batch, gen)
-                        loss = terms["loss"]
-                    (loss / per_rank).backward()
-                    for k, v in terms.items():
-                        terms_sum[k] = terms_sum.get(k, 0.0) + float(v.detach())
+                terms_sum, bad = self._accumulate(items, model, net, opt, per_rank)
                 grads_ok = all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
                 factor = warmup_factor(step, self.s.warmup_steps)
                 if grads_ok:
-                    scheduled = [g["lr"] for g in opt.param_groups]   # the decay schedule's rates
-                    for g in opt.param_groups:
-                        g["lr"] *= factor
-                    opt.step()
-                    for g, lr in zip(opt.param_groups, scheduled):
-                        g["lr"] = lr
+                    self._optimizer_step(opt, factor)
                 else:
                     summary["skipped_updates"] += 1
                 keys = sorted(terms_sum)
@@ -457,17 +385,9 @@ class Trainer:
                 if self.rank == 0:
                     fields = self._append_log(log_path, row, fields)
                 log_rows += 1
-                epoch_end = (step + 1) % spe == 0
-                if epoch_end:
-                    sched.step()
                 done = step + 1
-                if self.rank == 0 and (epoch_end or done % self.s.checkpoint_every == 0 or done == end):
-                    self._save_checkpoint(model, opt, sched, done, log_rows)
-                if self.rank == 0 and self.s.snapshot_every and done % self.s.snapshot_every == 0:
-                    self._export(model, done, self.out / "snapshots" / f"model-step{done:06d}.pt")
-                if self.rank == 0 and epoch_end and (epoch + 1) % self.s.val_every_epochs == 0 and self.s.val_pairs:
-                    self._validate(model, done, epoch)
-                    t_last = time.perf_counter()
+                if self._after_step(model, opt, sched, done, end, epoch, log_rows):
+                    t_last = time.perf_counter()   # validation ran: not part of the next step's time
                 progress.update(bar, completed=done, info=f"epoch {epoch} loss {row.get('loss', float('nan')):.3f}")
                 if self.world > 1:
                     import torch.distributed as dist
@@ -487,8 +407,114 @@ class Trainer:
             self._save_checkpoint(model, opt, sched, done, log_rows)
             self._export(model, done)
         summary |= {"end_step": done, "planned_steps": end,
-                    "checkpoint": str(ck_path), "model": str(self.out / "model.pt")}
+                    "checkpoint": str(self.out / "checkpoint.pt"), "model": str(self.out / "model.pt")}
         return summary
+
+    def _restore(self, resume: bool) -> dict | None:
+        """The checkpoint to continue from (None for a fresh run), after checking that it was
+        trained with this configuration; the run's own settings (lr, seed, batch, precision, ...)
+        come from it, only what may change between chunks of one run comes from the command."""
+        ck_path = self.out / "checkpoint.pt"
+        if not ck_path.is_file():
+            return None
+        if not resume:
+            raise FileExistsError(f"{self.out} already holds a run; pass --resume to continue it or use another --out")
+        ckpt = load_torch_file(ck_path, what="training checkpoint")   # weights-only, never code
+        why = config_mismatch(ckpt.get("config"), self.task.config(), getattr(self.task, "legacy_config_values", None))
+        if why:
+            raise ValueError(f"{ck_path} was trained with another configuration ({why}):\n  "
+                             f"{ckpt.get('config')}\nnow:\n  {self.task.config()}")
+        self.s = TrainSettings(**(ckpt["settings"] | {k: getattr(self.s, k) for k in
+                                                      ("max_steps", "epochs", "workers", "threads",
+                                                       "val_pairs", "val_every_epochs", "time_budget_s",
+                                                       "snapshot_every")}))
+        return ckpt
+
+    def _build(self, ckpt: dict | None):
+        """(model, net (DDP-wrapped on several processes), optimiser, scheduler, start step, log
+        rows) in the state of ``ckpt`` or fresh; makes the run folder and writes run.json."""
+        warning = bf16_speed_warning(self.s.precision, self.device)
+        if warning and self.rank == 0:
+            print(warning, file=sys.stderr, flush=True)
+        torch.manual_seed(self.s.seed)
+        self.task_state = ckpt["state"] if ckpt is not None else self.task.prepare_state()
+        self.task.load_state(self.task_state)
+        model = self.task.build_model()
+        if ckpt is None and hasattr(self.task, "initialize"):
+            self.task.initialize(model)   # e.g. fine-tuning from another checkpoint (fresh runs only)
+        model = model.to(self.device)
+        prepare_for_precision(model, self.s.precision)
+        opt = torch.optim.Adam(model.parameters(), lr=self.s.lr, weight_decay=self.s.weight_decay)
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1, gamma=self.s.lr_decay)   # stepped per epoch
+        start, log_rows = 0, 0
+        if ckpt is not None:
+            model.load_state_dict(ckpt["model"])
+            opt.load_state_dict(ckpt["optimizer"])
+            sched.load_state_dict(ckpt["scheduler"])
+            start, log_rows = int(ckpt["step"]), int(ckpt["log_rows"])
+        net = torch.nn.parallel.DistributedDataParallel(model) if self.world > 1 else model
+        # the run folder is made only now: a run refused above (a bad --init, a configuration
+        # mismatch, a failed calibration) leaves nothing behind
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.rank == 0:
+            atomic_write_json(self.out / "run.json", {"task": self.task.name, "config": self.task.config(),
+                                                      "settings": asdict(self.s), "world_size": self.world,
+                                                      "state": self.task_state})
+        return model, net, opt, sched, start, log_rows
+
+    def _accumulate(self, items, model, net, opt, per_rank: int) -> tuple[dict[str, float], int]:
+        """Forward, loss and backward of this rank's samples of one step, gradients summed;
+        returns the summed loss terms and the number of samples that failed to load."""
+        model.train()
+        opt.zero_grad(set_to_none=True)
+        terms_sum: dict[str, float] = {}
+        bad = 0
+        for _, batch, err, sample_seed in items:
+            # the loss's draws follow the sample (global slot), not the rank: R processes with
+            # batch B draw exactly what one process with batch B draws
+            gen = torch.Generator().manual_seed(stable_seed("loss", sample_seed))
+            if batch is None:
+                bad += 1
+                loss = sum(p.sum() for p in model.parameters()) * 0.0  # still joins the all-reduce
+                terms = {"loss": loss}
+            else:
+                with autocast(self.s.precision, self.device):
+                    feats = net(*self.task.forward_inputs(batch, self.device))
+                feats = to_float32(feats)
+                terms = self.task.loss(feats, batch, gen)
+                loss = terms["loss"]
+            (loss / per_rank).backward()
+            for k, v in terms.items():
+                terms_sum[k] = terms_sum.get(k, 0.0) + float(v.detach())
+        return terms_sum, bad
+
+    @staticmethod
+    def _optimizer_step(opt, factor: float) -> None:
+        """One Adam update at the decay schedule's rate times the warm-up ``factor``; the rate is
+        put back after the update, so the scheduler's state (and every checkpoint's) is the
+        plain per-epoch decay whatever the warm-up."""
+        scheduled = [g["lr"] for g in opt.param_groups]
+        for g in opt.param_groups:
+            g["lr"] *= factor
+        opt.step()
+        for g, lr in zip(opt.param_groups, scheduled):
+            g["lr"] = lr
+
+    def _after_step(self, model, opt, sched, done: int, end: int, epoch: int, log_rows: int) -> bool:
+        """The epoch's decay, checkpoints, snapshots and validation after step ``done``; True when
+        validation ran."""
+        spe = self.steps_per_epoch()
+        epoch_end = done % spe == 0
+        if epoch_end:
+            sched.step()
+        if self.rank == 0 and (epoch_end or done % self.s.checkpoint_every == 0 or done == end):
+            self._save_checkpoint(model, opt, sched, done, log_rows)
+        if self.rank == 0 and self.s.snapshot_every and done % self.s.snapshot_every == 0:
+            self._export(model, done, self.out / "snapshots" / f"model-step{done:06d}.pt")
+        if self.rank == 0 and epoch_end and (epoch + 1) % self.s.val_every_epochs == 0 and self.s.val_pairs:
+            self._validate(model, done, epoch)
+            return True
+        return False
 
     def _exported_at(self, step: int) -> bool:
         """Whether OUT/model.pt exists and holds the weights of ``step`` (a readable export)."""

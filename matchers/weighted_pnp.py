@@ -1,4 +1,4 @@
-"""A differentiable weighted PnP in torch (TEAMATCH.md, L_pose; the teacher's optional pose term).
+"""A differentiable weighted PnP in torch (docs/teamatch.md, L_pose; the teacher's optional pose term).
 
 ``weighted_pnp`` = weighted DLT on normalised, conditioned coordinates for the start, then a fixed
 number of Gauss-Newton steps on the weighted reprojection error (normalised image coordinates),

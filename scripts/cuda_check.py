@@ -1,7 +1,7 @@
 """CUDA path of the teacher: same outputs as the reference fixture on the GPU, a few training steps,
 and the paper preset's forward time. Prints figures; exits 1 when an equality check fails.
 
-    python scripts/cuda_check.py [--fixture ../shared/fixtures/matr-reference] [--sample batch.pt]
+    python scripts/cuda_check.py [--fixture DIR] [--sample batch.pt]   # DIR: the reference fixture (default ../shared/fixtures/matr-reference, as in the tests)
 
 ``--sample`` is a training batch saved with ``torch.save(TeacherTask(...).sample(i, seed), path)``
 (the data pipeline is CPU-side), so the GPU machine needs neither the dataset nor open3d.
@@ -17,14 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from i2pbench.patches import point_patches
-from i2pbench_matchers.matr.pyramid import build_pyramid
-from i2pbench.types import Intrinsics
 from i2pbench_matchers.matr.inputs import MATRInput, image_node_masks
 from i2pbench_matchers.matr.losses import LossConfig, teacher_loss
 from i2pbench_matchers.matr.model import MATR, PRESETS
+from i2pbench_matchers.matr.pyramid import build_pyramid
 from i2pbench_matchers.matr.teacher import match_input
+
+from i2pbench.patches import point_patches
+from i2pbench.types import Intrinsics
 
 
 def fixture_input(inp, out) -> MATRInput:

@@ -1,20 +1,19 @@
 #!/usr/bin/env bash
 # Set everything up, then run the main job on the built-in synthetic benchmark: render procedural
-# rooms in the 7-Scenes layout, build fragments and pairs, save a contact sheet, evaluate the two
-# shipped CPU-preset synthetic models (the teacher and the same start fine-tuned with TeaMatch) on
-# the synthetic test split with an occlusion sweep, and write their LaTeX tables and figures
-# (teacher vs TeaMatch table, paired delta table, occlusion figure) to reports/demo/.
+# rooms in the 7-Scenes layout, build fragments and pairs (and a contact sheet of the frames),
+# evaluate the zoo's synthetic teacher and its TeaMatch twin on the test split at occlusion 0 and
+# 0.5, and write their LaTeX tables (teacher vs TeaMatch, paired delta table) and figures.
+# Writes only git-ignored paths: data/synthetic/ and runs/demo/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 I=.venv/bin/i2pbench
-OCC=${OCC:-0.5}   # one occlusion level beside 0 (the figure's second point): 7 min 04 s on a clean clone, set-up included (2026-12-19, an AMX Xeon)
-$I prepare synthetic --out data/synthetic --figures reports/figures "$@"
-$I eval --matcher teacher --checkpoint checkpoints/teacher-cpu-synthetic-train-32k-lr.pt --data data/synthetic \
-    --out runs/demo/teacher --occlusion "$OCC"
-$I eval --matcher teamatch --checkpoint checkpoints/teamatch-cpu-synthetic-train-32k-ft.pt --data data/synthetic \
-    --out runs/demo/teamatch --occlusion "$OCC"
-$I report --overwrite --results runs/demo/teacher:teacher-cpu --results runs/demo/teamatch:teamatch-cpu \
-    --delta-against teacher-cpu --out reports/demo
-echo "[demo] outputs: data/synthetic/summary.json, reports/figures/synthetic_contact_sheet.png,"
-echo "[demo]          runs/demo/{teacher,teamatch}/ (predictions, results.csv), reports/demo/ (tables *.tex, figures *.png)"
+OCC=${OCC:-0.5}   # one occlusion level beside 0: the occlusion figure's second point
+$I prepare synthetic --out data/synthetic "$@"
+# no --checkpoint: each matcher gets the zoo's default for the data's card (printed)
+$I eval --matcher teacher --data data/synthetic --out runs/demo/teacher --occlusion "$OCC"
+$I eval --matcher teamatch --data data/synthetic --out runs/demo/teamatch --occlusion "$OCC"
+$I report --overwrite --results runs/demo/teacher:teacher --results runs/demo/teamatch:teamatch \
+    --delta-against teacher --out runs/demo/report
+echo "[demo] outputs: data/synthetic/ (pairs.jsonl, summary.json, synthetic_contact_sheet.png),"
+echo "[demo]          runs/demo/{teacher,teamatch}/ (predictions, results.csv), runs/demo/report/ (tables *.tex, figures *.png)"

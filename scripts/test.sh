@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up if needed, then run the default test suite (tests that need ../shared/data skip when it is absent).
+# Set up if needed, then lint (ruff) and run the default test suite (tests that need ../shared/data skip when it is absent).
 # The tests also compile the LaTeX tables: pdflatex with booktabs comes from Debian's
 # texlive-latex-recommended, installed here when missing (the demo's set-up does not need it).
 set -euo pipefail
@@ -12,4 +12,5 @@ if ! command -v pdflatex >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends texlive-latex-recommended >/dev/null
 fi
 export I2PBENCH_REQUIRE_LATEX=1
+.venv/bin/ruff check .            # the lint rules of pyproject.toml [tool.ruff]
 exec .venv/bin/python -m pytest -q "$@"

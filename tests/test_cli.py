@@ -1,10 +1,9 @@
 import json
 
+from helpers import fixture_sequence
 from typer.testing import CliRunner
 
 from i2pbench.cli import app
-
-from helpers import fixture_sequence
 
 runner = CliRunner()
 

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import REPO
 from typer.testing import CliRunner
 
 from i2pbench.cli import app
@@ -18,8 +19,6 @@ from i2pbench.evaluate import evaluate
 from i2pbench.files import read_intrinsics_file
 from i2pbench.manifest import ManifestError, read_pairs
 from i2pbench.predict import predict
-
-from conftest import REPO
 
 
 @pytest.fixture

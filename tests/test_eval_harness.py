@@ -14,8 +14,6 @@ from i2pbench.evaluate import evaluate
 from i2pbench.matcher import Matcher
 from i2pbench.predict import RunConfigMismatch, predict
 
-from conftest import card_with
-
 
 def summary(ev_dir):
     return json.loads((ev_dir / "summary.json").read_text())

@@ -8,6 +8,7 @@ import shutil
 import cv2
 import numpy as np
 import pytest
+from scenes import box_scene, known_transform
 
 from i2pbench import evaluate as evaluate_mod
 from i2pbench import pose as pose_mod
@@ -17,8 +18,6 @@ from i2pbench.metrics import rmse_m
 from i2pbench.pose import PoseResult
 from i2pbench.predict import predict
 from i2pbench.types import Correspondences
-
-from scenes import box_scene, known_transform
 
 
 def _settings(**kw):

@@ -8,17 +8,18 @@ import sys
 import numpy as np
 import pytest
 import torch
-
-from i2pbench.matcher import create_matcher
+from conftest import REPO
+from helpers import overfit_one_batch
 from i2pbench_matchers.fcgf2d3d.matcher import FCGFMatcher
 from i2pbench_matchers.fcgf2d3d.matching import grid_pixels, mutual_nearest
 from i2pbench_matchers.fcgf2d3d.model import PRESETS, DenseDescriptorNet
 from i2pbench_matchers.fcgf2d3d.task import FCGFTask
 from i2pbench_matchers.matr.inputs import build_input
-from i2pbench_matchers.matr.model import MATR, preset as teacher_preset
-
-from conftest import REPO
+from i2pbench_matchers.matr.model import MATR
+from i2pbench_matchers.matr.model import preset as teacher_preset
 from scenes import box_scene
+
+from i2pbench.matcher import create_matcher
 
 
 def n_params(m):
@@ -78,24 +79,9 @@ def test_grid_pixels_keep_only_patches_with_depth():
 
 
 def test_descriptor_loss_falls_when_overfitting_one_batch(tiny_synthetic):
-    # a quarter-size model image (120x160, patches of 5 px) keeps the test fast; the loss is the same
-    task = FCGFTask(tiny_synthetic[0] / "out", "cpu", {"max_points_train": 2000, "image_hw": (120, 160)})
-    task.load_state(task.prepare_state())
-    batch = task.sample(0, seed=5)
-    torch.manual_seed(0)
-    model = task.build_model()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    losses = []
-    for step in range(25):
-        feats = model(*task.forward_inputs(batch, "cpu"))
-        out = task.loss(feats, batch, torch.Generator().manual_seed(1))   # the same pairs every step
-        opt.zero_grad()
-        out["loss"].backward()
-        assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
-        opt.step()
-        losses.append(float(out["loss"]))
-    assert out["skipped_terms"] == 0
-    assert losses[-1] < 0.5 * losses[0], losses
+    terms, _ = overfit_one_batch(FCGFTask, tiny_synthetic[0] / "out", 25)
+    assert terms[-1]["skipped_terms"] == 0
+    assert terms[-1]["loss"] < 0.5 * terms[0]["loss"], terms
 
 
 def test_typed_parameters_refuse_a_typo_before_any_work(tiny_synthetic):

@@ -47,8 +47,8 @@ def test_the_harness_imports_no_matcher_module():
     assert not {m: d for m, d in bad.items() if d}, "the registry (entry points) is the only way in"
 
 
-def test_no_module_level_import_circle():
-    graph = _graph(top_level_only=True)
+def _assert_acyclic(graph: dict[str, set[str]]) -> None:
+    """Depth-first search; raises naming the first circle found."""
     state: dict[str, int] = {}
     stack: list[str] = []
 
@@ -68,6 +68,10 @@ def test_no_module_level_import_circle():
             visit(node)
 
 
+def test_no_module_level_import_circle():
+    _assert_acyclic(_graph(top_level_only=True))
+
+
 def test_the_checks_see_a_circle_and_a_matcher_import(tmp_path, monkeypatch):
     """The two checks above can fail: a tiny package with a circle and a harness -> matcher import."""
     (tmp_path / "i2pbench").mkdir()
@@ -85,3 +89,28 @@ def test_the_checks_see_a_circle_and_a_matcher_import(tmp_path, monkeypatch):
         test_no_module_level_import_circle()
     with pytest.raises(AssertionError, match="registry"):
         test_the_harness_imports_no_matcher_module()
+
+
+def test_no_import_circle_in_the_harness_even_inside_functions():
+    """The harness's modules form a hierarchy even counting imports made inside functions (compare
+    and report once imported each other that way, which the module-level check cannot see)."""
+    graph = {m: {d for d in deps if d.startswith("i2pbench.")} for m, deps in _graph(top_level_only=False).items()
+             if m.startswith("i2pbench.")}
+    # the command line imports everything and nothing imports it; a module importing its own
+    # package (`from . import x` inside i2pbench.datasets) is not a circle between modules
+    graph = {m: {d for d in deps if d in graph and d != "i2pbench.cli" and not m.startswith(d + ".")}
+             for m, deps in graph.items() if m != "i2pbench.cli"}
+    _assert_acyclic(graph)
+
+
+def test_the_function_level_check_sees_a_circle_made_inside_functions(tmp_path, monkeypatch):
+    import pytest
+
+    (tmp_path / "i2pbench").mkdir()
+    (tmp_path / "i2pbench" / "__init__.py").write_text("")
+    (tmp_path / "i2pbench" / "compare.py").write_text("def f():\n    from .report import x\n")
+    (tmp_path / "i2pbench" / "report.py").write_text("def g():\n    from .compare import y\n")
+    monkeypatch.setitem(PACKAGES, "i2pbench", tmp_path / "i2pbench")
+    test_no_module_level_import_circle()          # invisible at module level
+    with pytest.raises(AssertionError, match="import circle: i2pbench.compare -> i2pbench.report -> i2pbench.compare"):
+        test_no_import_circle_in_the_harness_even_inside_functions()

@@ -4,11 +4,10 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scenes import box_scene, known_transform
 
 from i2pbench.matcher import UnknownMatcherError, create_matcher, matcher_class, registered
 from i2pbench.types import Correspondences, Pair, Target
-
-from scenes import box_scene, known_transform
 
 NAMES = sorted(registered())
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-
 from i2pbench_matchers.matr.fusion import CrossModalFusionModule, fourier_embedding
+
 
 @pytest.fixture(scope="module")
 def fix(matr_fixture):

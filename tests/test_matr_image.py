@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import torch
-
 from i2pbench_matchers.matr.image_backbone import FeaturePyramid, ImageBackbone
 from i2pbench_matchers.matr.layers import group_count
+
 
 @pytest.fixture(scope="module")
 def fix(matr_fixture):

@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import torch
-
 from i2pbench_matchers.matr.losses import LossConfig, circle_loss, coarse_loss, fine_loss, fine_pair_masks
 
 

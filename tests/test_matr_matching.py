@@ -1,12 +1,11 @@
 """Coarse and fine matching against the reference fixture (README sections 4.6 and 4.8)."""
 
 import torch
-
-from i2pbench.patches import point_patches
+from conftest import as_tensor as _t
 from i2pbench_matchers.matr.matching import coarse_matching, fine_matching, image_patch_pixels
 from i2pbench_matchers.matr.model import MATR, PRESETS
 
-from conftest import as_tensor as _t
+from i2pbench.patches import point_patches
 
 
 def test_coarse_matching_equals_the_reference(matr_fixture):

@@ -1,12 +1,10 @@
 """The assembled teacher: reference state dicts load strictly, features equal the fixture."""
 
 import torch
-
-from i2pbench_matchers.matr.model import MATR, PRESETS
-
 from conftest import MATR_FIXTURE as FIX
 from conftest import as_tensor as _tensor
 from conftest import need
+from i2pbench_matchers.matr.model import MATR, PRESETS
 
 
 def test_paper_preset_has_the_reference_keys_and_shapes():

@@ -2,11 +2,10 @@
 
 import pytest
 import torch
-
-from i2pbench_matchers.matr.pyramid import build_pyramid
-from i2pbench_matchers.matr.point_backbone import KERNEL_15, PointBackbone, kernel_points, knn_interpolate
-
 from conftest import as_tensor
+from i2pbench_matchers.matr.point_backbone import KERNEL_15, PointBackbone, kernel_points, knn_interpolate
+from i2pbench_matchers.matr.pyramid import build_pyramid
+
 
 @pytest.fixture(scope="module")
 def fix(matr_fixture):

@@ -1,16 +1,21 @@
 """Metrics on cases small enough to check by hand."""
 
 import numpy as np
+from scenes import K, box_scene, known_transform, rotation_z
 
 from i2pbench.evaluate import eval_settings, evaluate_pair
 from i2pbench.geometry import project_points
-from i2pbench.metrics import (correspondence_residuals_m, inlier_ratio, patch_inlier_ratio, rmse_m,
-                              rotation_error_deg, translation_error_m)
+from i2pbench.metrics import (
+    correspondence_residuals_m,
+    inlier_ratio,
+    patch_inlier_ratio,
+    rmse_m,
+    rotation_error_deg,
+    translation_error_m,
+)
 from i2pbench.pose import solve
 from i2pbench.protocol import load_protocol
 from i2pbench.types import Correspondences
-
-from scenes import K, box_scene, known_transform, rotation_z
 
 S = eval_settings(load_protocol("7scenes"), "opencv", 1)
 

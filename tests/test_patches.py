@@ -6,6 +6,7 @@ import pytest
 from i2pbench.patches import patch_ground_truth, point_nodes, point_patches
 from i2pbench.types import Intrinsics
 
+
 @pytest.fixture(scope="module")
 def fixture_arrays(matr_fixture):
     return matr_fixture[1], matr_fixture[2]

@@ -6,14 +6,13 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import REDKITCHEN, need
 from scipy.spatial import cKDTree
 
 from i2pbench.files import depth_to_metres, read_depth_raw
 from i2pbench.manifest import read_pairs
 from i2pbench.prepare import prepare
 from i2pbench.protocol import load_protocol
-
-from conftest import REDKITCHEN, need
 
 pytestmark = pytest.mark.shared_data
 

@@ -4,12 +4,11 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import card_with
+from helpers import fixture_sequence
 
 from i2pbench.manifest import read_pairs
 from i2pbench.prepare import PrepareError, prepare
-
-from conftest import card_with
-from helpers import fixture_sequence
 
 
 def _corrupt_dataset(root, fixture):

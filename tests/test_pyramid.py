@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from i2pbench_matchers.matr.pyramid import build_pyramid, calibrate_neighbor_limits, radius_neighbors
+
 
 @pytest.fixture(scope="module")
 def fix(matr_fixture):

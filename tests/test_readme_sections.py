@@ -1,4 +1,4 @@
-"""The README's "your own data" sections run as written (on data these tests make)."""
+"""The documented "your own data" sections (README and docs/) run as written (on data these tests make)."""
 
 import json
 import re
@@ -8,16 +8,18 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import REDKITCHEN, REPO, need
 
-README = (REPO / "README.md").read_text()
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 
 
 def section(title: str) -> str:
-    m = re.search(rf"^## {re.escape(title)}\n(.*?)(?=^## )", README, re.S | re.M)
-    assert m, f"README has no section {title!r}"
-    return m.group(1)
+    """The text of the section ``## title`` in the README or a docs/ page (up to the next ``## ``)."""
+    for page in PAGES:
+        m = re.search(rf"^## {re.escape(title)}\n(.*?)(?=^## |\Z)", page.read_text(), re.S | re.M)
+        if m:
+            return m.group(1)
+    raise AssertionError(f"no page has a section {title!r}")
 
 
 def blocks(text: str, lang: str) -> list[str]:
@@ -89,7 +91,7 @@ def test_register_refuses_what_users_get_wrong(real_mini, tmp_path):
         register(img, cloud, "1170,1170,640,480", "random", tmp_path / "b")
     with pytest.raises(RegisterError, match="reads the query depth"):
         register(img, cloud, "585,585,320,240", "teacher", tmp_path / "c",
-                 checkpoint=REPO / "checkpoints" / "teacher-cpu-7scenes-mini.pt")
+                 checkpoint=REPO / "checkpoints" / "teacher-cpu-7scenes-mini.pt")   # a zoo file
     with pytest.raises(RegisterError, match="is an oracle"):
         register(img, cloud, "585,585,320,240", "oracle", tmp_path / "d", depth_path=dep)
     few = register(img, cloud, "585,585,320,240", "random", tmp_path / "e", params={"count": 3})

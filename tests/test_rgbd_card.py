@@ -1,17 +1,16 @@
 """The generic ``rgbd`` card: sequences under any names, depth in any unit, splits from the card."""
 
 import shutil
-import tomllib
 
 import cv2
 import numpy as np
 import pytest
+import tomllib
+from conftest import REDKITCHEN, need
 
 from i2pbench.datasets import discover
 from i2pbench.prepare import prepare
 from i2pbench.protocol import Protocol, load_protocol
-
-from conftest import REDKITCHEN, need
 
 
 def _card(name: str, **split) -> Protocol:

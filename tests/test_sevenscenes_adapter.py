@@ -1,10 +1,9 @@
 import numpy as np
 import pytest
+from helpers import fixture_sequence
 
 from i2pbench.datasets import DatasetLayoutError, discover
 from i2pbench.protocol import load_protocol
-
-from helpers import fixture_sequence
 
 
 def _splits(sequences):

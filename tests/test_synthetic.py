@@ -6,7 +6,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from i2pbench.datasets.synthetic import RenderedConfigMismatch, SyntheticConfig, render_dataset, render_frame, room_parts, trajectory
+from i2pbench.datasets.synthetic import (
+    RenderedConfigMismatch,
+    SyntheticConfig,
+    render_dataset,
+    render_frame,
+    room_parts,
+    trajectory,
+)
 from i2pbench.files import read_depth_raw, read_pose
 from i2pbench.manifest import read_pairs
 
@@ -55,8 +62,8 @@ def test_render_is_deterministic_and_resumable(tiny, tmp_path):
 
 def test_depth_and_poses_are_consistent(tiny):
     """Frame 10's depth moved into frame 20 by the poses agrees with frame 20's depth (Kinect noise only)."""
-    from i2pbench.geometry import backproject_depth, invert_rigid, project_points, transform_points
     from i2pbench.files import depth_to_metres
+    from i2pbench.geometry import backproject_depth, invert_rigid, project_points, transform_points
     from i2pbench.types import Intrinsics
 
     root, _, _ = tiny

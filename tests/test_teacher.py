@@ -8,15 +8,14 @@ import sys
 import numpy as np
 import pytest
 import torch
-
-from i2pbench.patches import point_patches
-from i2pbench_matchers.matr.pyramid import build_pyramid
-from i2pbench.types import Intrinsics, Pair
+from conftest import REPO, free_port
 from i2pbench_matchers.matr.inputs import MATRInput, gray_image, image_node_masks, scaled_intrinsics
 from i2pbench_matchers.matr.model import PRESETS
+from i2pbench_matchers.matr.pyramid import build_pyramid
 from i2pbench_matchers.matr.teacher import TeacherMatcher, load_checkpoint, match_input
 
-from conftest import REPO, free_port
+from i2pbench.patches import point_patches
+from i2pbench.types import Intrinsics, Pair
 
 
 def _fixture_input(inp, out) -> MATRInput:
@@ -363,8 +362,9 @@ class _Payload:
 def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
     """A checkpoint whose pickle names arbitrary callables is refused by every loader, before any
     of its code runs (eval --checkpoint, train --init, train --resume, ship)."""
-    from i2pbench.files import UntrustedFileError, load_torch_file
     from i2pbench_matchers.matr.teacher import ship_checkpoint
+
+    from i2pbench.files import UntrustedFileError, load_torch_file
 
     marker = tmp_path / "pwned"
     evil = tmp_path / "evil.pt"
@@ -454,13 +454,19 @@ def test_a_checkpoint_saved_before_a_new_setting_resumes_only_at_its_legacy_valu
     """A TeaMatch run saved before pose_min_inlier_ratio existed resumes with the value that
     reproduces it (0), and the error for any other value says how to resume; real differences
     are named."""
+    from i2pbench_matchers.teamatch.task import TeaMatchTask
+
     from i2pbench.training import config_mismatch
 
+    legacy = TeaMatchTask.legacy_config_values          # declared by the task, not the generic trainer
     saved = {"preset": "cpu", "teamatch": {"lambda_t": 0.1}}
-    assert config_mismatch(saved, {"preset": "cpu", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.0}}) is None
-    why = config_mismatch(saved, {"preset": "cpu", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.1}})
+    now = {"preset": "cpu", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.0}}
+    assert config_mismatch(saved, now, legacy) is None
+    assert config_mismatch(saved, now) is not None      # a task without the declaration: a real difference
+    why = config_mismatch(saved, {"preset": "cpu", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.1}}, legacy)
     assert "--param pose_min_inlier_ratio=0.0" in why and "teamatch" in why
-    why = config_mismatch(saved, {"preset": "paper", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.0}})
+    why = config_mismatch(saved, {"preset": "paper", "teamatch": {"lambda_t": 0.1, "pose_min_inlier_ratio": 0.0}},
+                          legacy)
     assert why == "settings that differ: preset"
     assert config_mismatch(saved, dict(saved)) is None
     assert config_mismatch(None, saved) == "the checkpoint holds no configuration"

@@ -3,13 +3,11 @@
 import numpy as np
 import pytest
 import torch
-
 from i2pbench_matchers.matr.train_teacher import TeacherTask
 from i2pbench_matchers.teamatch.candidates import training_candidates
 from i2pbench_matchers.teamatch.config import TeaMatchConfig
 from i2pbench_matchers.teamatch.task import TeaMatchTask
-from i2pbench_matchers.teamatch.teachability import (lowrank_projection, ridge_solution,
-                                                     teach_meta_split)
+from i2pbench_matchers.teamatch.teachability import lowrank_projection, ridge_solution, teach_meta_split
 
 SMALL = {"max_points_train": 1500}
 
@@ -126,6 +124,7 @@ def test_export_loads_into_the_teacher_with_identical_outputs(tasks, tmp_path):
     from i2pbench_matchers.matr.model import MATR
     from i2pbench_matchers.matr.teacher import TeacherMatcher, load_checkpoint
     from i2pbench_matchers.teamatch.task import TeaMatchMatcher
+
     from i2pbench.loader import PreparedPairs
 
     data, teacher, state = tasks

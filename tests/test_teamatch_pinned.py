@@ -5,13 +5,20 @@ import dataclasses
 
 import pytest
 import torch
-
 from i2pbench_matchers.matr.train_teacher import TeacherTask
 from i2pbench_matchers.teamatch.candidates import training_candidates
 from i2pbench_matchers.teamatch.config import ABLATIONS, TeaMatchConfig
 from i2pbench_matchers.teamatch.task import TeaMatchTask
-from i2pbench_matchers.teamatch.teachability import (TeachabilityHeads, candidate_residuals, degrade, pair_concat,
-                                                     pose_subset, probe_confidence, ridge_solution, teach_losses)
+from i2pbench_matchers.teamatch.teachability import (
+    TeachabilityHeads,
+    candidate_residuals,
+    degrade,
+    pair_concat,
+    pose_subset,
+    probe_confidence,
+    ridge_solution,
+    teach_losses,
+)
 
 SMALL = {"max_points_train": 1500}
 

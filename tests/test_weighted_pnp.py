@@ -2,9 +2,8 @@
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
-
 from i2pbench_matchers.weighted_pnp import pose_error, so3_exp, weighted_pnp
+from scipy.spatial.transform import Rotation
 
 K = torch.tensor([[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]], dtype=torch.float64)
 

@@ -14,15 +14,14 @@ from typing import ClassVar
 
 import numpy as np
 import torch
+from i2pbench_matchers.matr.inputs import MATRInput, build_input
 
 from i2pbench.files import load_torch_file
 from i2pbench.loader import random_subset
 from i2pbench.matcher import Matcher
 from i2pbench.types import Correspondences, Pair
 
-from i2pbench_matchers.matr.inputs import MATRInput, build_input
-
-from .matching import grid_pixels, mutual_nearest
+from .matching import grid_pixels, mutual_among_keypoints, mutual_nearest
 from .model import DenseConfig, DenseDescriptorNet, preset
 
 
@@ -40,6 +39,20 @@ class DenseParams:
     def __post_init__(self):
         if self.num_correspondences is not None and self.num_correspondences < 0:
             raise ValueError(f"num_correspondences must be >= 0, got {self.num_correspondences}")
+
+
+@dataclass(frozen=True)
+class KeypointParams(DenseParams):
+    """``--param`` names of the keypoint baselines (P2-Net, Predator-2D3D): the dense baselines'
+    plus ``num_keypoints``."""
+
+    num_keypoints: int | None = field(default=None, metadata={"help": "pixels and points kept by score "
+                                                                       "(default: the checkpoint's, 5,000)"})
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.num_keypoints is not None and self.num_keypoints < 1:
+            raise ValueError(f"num_keypoints must be >= 1, got {self.num_keypoints}")
 
 
 def load_dense_checkpoint(path, model_cls, config_cls, expected_format: str, device: str = "cpu"):
@@ -146,6 +159,26 @@ class DenseMatcher(Matcher):
         xy = np.stack([cols, rows], 1).astype(np.float64) * s + (s - 1) / 2.0   # model pixel -> full resolution
         pj = pj.numpy()
         return Correspondences(xy.astype(np.float32), pts[pj], score.numpy().astype(np.float32))
+
+
+class KeypointMatcher(DenseMatcher):
+    """A dense baseline that keeps the ``num_keypoints`` best-scoring pixels (stride-2 grid, patches
+    with query depth) and points, then mutual nearest neighbours between them by descriptor
+    cosine, best first; ``num_correspondences`` caps them (0 = all). Subclasses give the scores."""
+
+    Params = KeypointParams
+
+    def scores(self, out: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """(per-pixel scores over the model's pixel grid, per-point scores)."""
+        raise NotImplementedError
+
+    def select(self, out: dict, pixels: torch.Tensor):
+        k = int(self.model.cfg.num_keypoints if self.opts.num_keypoints is None else self.opts.num_keypoints)
+        img_score, pcd_score = self.scores(out)
+        gi, pj, s = mutual_among_keypoints(out["img_feats_f"][pixels].cpu(), out["pcd_feats_f"].cpu(),
+                                           img_score[pixels].cpu(), pcd_score.cpu(), k)
+        n = self.num_correspondences
+        return (gi[:n], pj[:n], s[:n]) if n else (gi, pj, s)
 
 
 class FCGFMatcher(DenseMatcher):

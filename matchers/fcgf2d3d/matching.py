@@ -54,3 +54,14 @@ def grid_pixels(h: int, w: int, stride: int, valid_patch: np.ndarray | None, gri
     gh, gw = grid_hw
     patch = (rows[:, None] // (h // gh)) * gw + cols[None, :] // (w // gw)
     return idx[np.asarray(valid_patch, bool)[patch.reshape(-1)]]
+
+
+def mutual_among_keypoints(img_desc: torch.Tensor, pcd_desc: torch.Tensor, img_scores: torch.Tensor,
+                           pcd_scores: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``k`` highest-scoring pixels and points (ties by index), then :func:`mutual_nearest`
+    between them; returns pixel and point indices into the inputs and cosines, best first
+    (the keypoint baselines, P2-Net and Predator-2D3D, differ only in their scores)."""
+    kp_pix = torch.argsort(img_scores, descending=True, stable=True)[:k]
+    kp_pts = torch.argsort(pcd_scores, descending=True, stable=True)[:k]
+    i, j, s = mutual_nearest(img_desc[kp_pix], pcd_desc[kp_pts])
+    return kp_pix[i], kp_pts[j], s

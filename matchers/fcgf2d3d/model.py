@@ -29,7 +29,6 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-
 from i2pbench_matchers.matr.image_backbone import ImageBackbone
 from i2pbench_matchers.matr.model import ModelConfigIO
 from i2pbench_matchers.matr.point_backbone import PointBackbone

@@ -1,7 +1,7 @@
 """Training task of FCGF-2D3D (``i2pbench train fcgf-2d3d``), run by :class:`i2pbench.training.Trainer`.
 
 Samples are the teacher's (:class:`~i2pbench_matchers.matr.train_teacher.TeacherTask`): the same
-subsampling, augmentation (PROTOCOL.md section 3), optional photometric jitter, neighbour-limit
+subsampling, augmentation (docs/protocol.md section 3), optional photometric jitter, neighbour-limit
 calibration and pixel-point ground truth, so a baseline and the teacher trained on one folder see
 the same data. The loss is metric learning on ground-truth pixel-point pairs.
 

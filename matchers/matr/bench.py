@@ -3,8 +3,8 @@
     python -m i2pbench_matchers.matr.bench forward --preset paper --points 25000 --threads 2
     python -m i2pbench_matchers.matr.bench train-step --preset cpu --data data/synthetic --threads 2
 
-``forward``: one 480x640 pair (a 7scenes-mini test pair when ``--data`` is given, else the shared
-fixture's input) with ``--points`` points, random weights: the model forward (both backbones,
+``forward``: one 480x640 pair (the largest test pair of ``--data``, or the input of a reference
+fixture folder given by ``--fixture``, one of the two required) with ``--points`` points, random weights: the model forward (both backbones,
 fusion, patch pyramid; ``encode_s`` with the full-resolution fine map as in training) and
 ``forward_and_matching_s``, the inference path (fine map at the stride-2 pixels patches sample,
 coarse + fine matching), plus the two backbones alone; timed separately from the data pipeline
@@ -39,7 +39,9 @@ from .model import MATR, preset
 from .teacher import match_input
 
 
-def _pair(data: str | None, points: int):
+def _pair(data: str | None, points: int, fixture: str | None = None):
+    if not data and not fixture:
+        raise SystemExit("give --data (a prepared folder) or --fixture (a folder holding input.npz)")
     if data:
         pp = PreparedPairs(data, "test", depth_to_matcher=True)
         k = int(np.argmax([r["num_points"] for r in pp.rows]))
@@ -48,7 +50,7 @@ def _pair(data: str | None, points: int):
     else:
         from i2pbench.types import Intrinsics
 
-        z = np.load(Path(__file__).resolve().parents[2] / ".." / "shared" / "fixtures" / "matr-reference" / "input.npz")
+        z = np.load(Path(fixture) / "input.npz")
         g = np.clip(np.round((z["image"] + z["image_mean"]) * 255), 0, 255).astype(np.uint8)
         rgb, depth, pts = np.repeat(g[..., None], 3, 2), z["depth"], z["points"]
         intr = Intrinsics.from_matrix(z["intrinsics"].astype(np.float64))
@@ -64,12 +66,12 @@ REFERENCE_FORWARD_S = 5.8   # the reference 2D3D-MATR, paper preset, 480x640, 25
 
 
 def bench_forward(preset_name: str, points: int, repeats: int, threads: int, data: str | None,
-                  precision: str = "fp32") -> dict:
+                  precision: str = "fp32", fixture: str | None = None) -> dict:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = MATR(preset(preset_name)).eval()
     cfg = model.cfg
-    rgb, depth, pts, intr = _pair(data, points)
+    rgb, depth, pts, intr = _pair(data, points, fixture)
     t0 = time.perf_counter()
     inp = build_input(rgb, pts, intr, cfg.input_config(), list(cfg.default_neighbor_limits), depth=depth)
     t_data = time.perf_counter() - t0
@@ -249,7 +251,8 @@ def main(argv=None):
     f.add_argument("--points", type=int, default=25000)
     f.add_argument("--repeats", type=int, default=5)
     f.add_argument("--threads", type=int, default=2)
-    f.add_argument("--data", default=None, help="prepared folder (default: the shared fixture input)")
+    f.add_argument("--data", default=None, help="prepared folder: its largest test pair")
+    f.add_argument("--fixture", default=None, help="or a reference fixture folder: its input.npz")
     f.add_argument("--precision", default="fp32", choices=["fp32", "bf16"], help="image backbone arithmetic")
     t = sub.add_parser("train-step")
     t.add_argument("--preset", default="cpu")
@@ -284,7 +287,7 @@ def main(argv=None):
         for name, value in bench_match(a.checkpoint, a.data, a.pairs, a.repeats, a.threads).items():
             print(f"{name:>24}: {value:.4f}" if isinstance(value, float) else f"{name:>24}: {value}")
         return
-    res = bench_forward(a.preset, a.points, a.repeats, a.threads, a.data, a.precision) if a.cmd == "forward" else \
+    res = bench_forward(a.preset, a.points, a.repeats, a.threads, a.data, a.precision, a.fixture) if a.cmd == "forward" else \
         bench_train_step(a.preset, a.data, a.repeats, a.threads, a.task, a.precision)
     for k, v in res.items():
         print(f"{k:>24}: {v:.3f}" if isinstance(v, float) else f"{k:>24}: {v}")

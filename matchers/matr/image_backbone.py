@@ -57,17 +57,26 @@ class ImageBackbone(nn.Module):
         Inference needs nothing else (patches sample every second pixel), so it skips 3/4 of the
         two costliest layers; training keeps the full map for the fine loss.
         """
+        return self.decode(self.encode(x), x.shape[2:], fine_stride)
+
+    def encode(self, x) -> list:
+        """The encoder's four maps (B, b, H/2, W/2), (B, b, H/2, W/2), (B, 2b, H/4, W/4), (B, 4b, H/8, W/8)."""
         s1 = self.encoder1(x)
         s2 = self.encoder2(s1)
         s3 = self.encoder3(s2)
-        s4 = self.encoder4(s3)
+        return [s1, s2, s3, self.encoder4(s3)]
+
+    def decode(self, enc: list, image_hw, fine_stride: int = 1) -> list:
+        """The FPN decoder on :meth:`encode`'s maps (a plug-in may change the coarsest one, e.g.
+        with attention, before decoding); returns what :meth:`forward` returns."""
+        s1, s2, s3, s4 = enc
         lat4 = self.decoder4_1(s4)
         up = F.interpolate(lat4, size=s3.shape[2:], mode="bilinear", align_corners=True)
         lat3 = self.decoder3_2(self.decoder3_1(s3) + up)
         up = F.interpolate(lat3, size=s2.shape[2:], mode="bilinear", align_corners=True)
         lat2 = self.decoder2_2(self.decoder2_1(s2) + up)
         lat1 = self.decoder1_1(s1) + lat2
-        fine = self.decoder1_2[0](F.interpolate(lat1, size=x.shape[2:], mode="bilinear", align_corners=True))
+        fine = self.decoder1_2[0](F.interpolate(lat1, size=tuple(image_hw), mode="bilinear", align_corners=True))
         if fine_stride == 1:
             fine = self.decoder1_2[1](fine)
         else:

@@ -1,4 +1,4 @@
-"""From one image/cloud pair to the tensors 2D3D-MATR consumes (PROTOCOL.md sections 3, 4 and 6).
+"""From one image/cloud pair to the tensors 2D3D-MATR consumes (docs/protocol.md sections 3, 4 and 6).
 
 Everything here is numpy/scipy in the data pipeline (no compiled extension): the gray image, the
 optional down-scaling of the CPU presets, the training augmentation, the graph pyramid, the point
@@ -25,9 +25,9 @@ from i2pbench.geometry import backproject_depth, invert_rigid, transform_points
 from i2pbench.groundtruth import pixel_point_mutual
 from i2pbench.patches import patch_ground_truth, point_patches
 from i2pbench.subsample import subsample_levels
+from i2pbench.types import Intrinsics
 
 from .pyramid import build_pyramid
-from i2pbench.types import Intrinsics
 
 GRAY_WEIGHTS = np.array([0.2125, 0.7154, 0.0721])  # skimage.color.rgb2gray
 
@@ -96,7 +96,7 @@ def photometric_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: floa
 
 def augment(points: np.ndarray, cam_from_cloud: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Augmented points (N, 3) float32 and the updated ground truth T_gt aug^-1, then uniform noise
-    U(-2.5 mm, 2.5 mm) per coordinate (PROTOCOL.md section 3)."""
+    U(-2.5 mm, 2.5 mm) per coordinate (docs/protocol.md section 3)."""
     aug = augmentation_transform(points, rng)
     pts = transform_points(aug, np.asarray(points, np.float64))
     pts = pts + rng.uniform(-0.0025, 0.0025, pts.shape)
@@ -223,7 +223,7 @@ def build_input(rgb: np.ndarray, points: np.ndarray, intrinsics: Intrinsics, cfg
 
 def training_targets(depth: np.ndarray, points: np.ndarray, nodes: np.ndarray, intr: Intrinsics,
                      cam_from_cloud: np.ndarray, cfg: InputConfig, scale: int) -> dict:
-    """Pixel-point and patch-level ground truth at model resolution (PROTOCOL.md section 4)."""
+    """Pixel-point and patch-level ground truth at model resolution (docs/protocol.md section 4)."""
     r2d = cfg.gt_radius_2d_px / scale
     rc, idx = pixel_point_mutual(depth, points, intr, cam_from_cloud, radius_2d_px=r2d, radius_3d_m=cfg.gt_radius_3d_m)
     h, w = depth.shape

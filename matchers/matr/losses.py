@@ -1,4 +1,4 @@
-"""2D3D-MATR training losses (PROTOCOL.md section 7), computed outside ``forward``.
+"""2D3D-MATR training losses (docs/protocol.md section 6), computed outside ``forward``.
 
 Coarse: a weighted circle loss on the distances between L2-normalised coarse features of all image
 patches x all point patches. Fine: a circle loss on squared fine-feature distances between up to
@@ -22,7 +22,7 @@ class LossConfig:
     """Loss settings; defaults are the reference's (``config.py`` of the 7-Scenes experiment).
 
     ``coarse_negative_rule``: ``"reference"`` marks a patch pair negative when its *min* overlap is
-    below 0.2 (the reference reads the min-overlap array twice: PROTOCOL.md section 7, BUG);
+    below 0.2 (the reference reads the min-overlap array twice: docs/protocol.md section 6, BUG);
     ``"fixed"`` uses the intended max overlap. ``pose_weight`` > 0 adds the differentiable-PnP pose
     term of :mod:`i2pbench_matchers.matr.pose_loss` (0 = off, the reference).
     """
@@ -122,7 +122,8 @@ def sampled_fine_pairs(gt: dict, image_w: int, scale: int, cfg: LossConfig, gene
 
 
 def fine_loss(img_feats_f: torch.Tensor, pcd_feats_f: torch.Tensor, gt: dict, image_w: int, scale: int,
-              cfg: LossConfig, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+              cfg: LossConfig, generator: torch.Generator, pairs: tuple | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
     """Circle loss on squared fine-feature distances of sampled ground-truth pairs.
 
     Args:
@@ -133,8 +134,11 @@ def fine_loss(img_feats_f: torch.Tensor, pcd_feats_f: torch.Tensor, gt: dict, im
     Returns:
         (loss, recall): recall = fraction of sampled pixels whose nearest sampled point in feature
         space is a positive (the reference's ``f_recall``).
+
+    ``pairs``: the draw of :func:`sampled_fine_pairs` when the caller made it already (a loss that
+    adds terms on the same pairs); ``generator`` is then unused.
     """
-    pix_idx, pcd_idx, pos, neg = sampled_fine_pairs(gt, image_w, scale, cfg, generator)
+    pix_idx, pcd_idx, pos, neg = pairs if pairs is not None else sampled_fine_pairs(gt, image_w, scale, cfg, generator)
     a, b = img_feats_f[pix_idx], pcd_feats_f[pcd_idx]
     fd = torch.clamp((a * a).sum(1, keepdim=True) - 2 * a @ b.T + (b * b).sum(1)[None], min=0.0)
     loss = circle_loss(fd, pos, neg, cfg.pos_margin, cfg.neg_margin, cfg.pos_optimal, cfg.neg_optimal,

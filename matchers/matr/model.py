@@ -6,7 +6,7 @@
 - ``paper``: the published 7-Scenes model (31 M parameters, 480x640, coarse k 3 / 0.75, fine k 1);
   ``paper-rgbdv2`` the RGB-D Scenes V2 one (coarse k 5 / 0.85, fine k 2). Official checkpoints
   load into either with ``strict=True``.
-- ``fixture``: the small-width model of shared/fixtures/matr-reference.
+- ``fixture``: the small-width model of the reference fixture (tests/conftest.py: MATR_FIXTURE).
 - ``cpu``: our CPU preset, trainable in minutes on 2 cores: 240x320 input (the image is
   down-scaled by 2, see :mod:`.inputs`) with the same 24x32 coarse grid, so image patches cover
   the same 20x20 full-resolution pixels and patch indices equal the harness's; fixture widths;
@@ -53,7 +53,7 @@ class ModelConfigIO:
 @dataclass(frozen=True)
 class MATRConfig(ModelConfigIO):
     """Widths and geometry. ``paper`` is the published model (31 M parameters); ``fixture`` the
-    small-width model of shared/fixtures/matr-reference."""
+    small-width model of the reference fixture (tests/conftest.py: MATR_FIXTURE)."""
 
     image_init_dim: int = 128
     image_out_dim: int = 128

@@ -16,7 +16,7 @@ import torch.nn as nn
 
 from .layers import group_count
 
-# 'k_015_center_3D' at unit radius (PROTOCOL.md section 6): the centre plus 14 points
+# 'k_015_center_3D' at unit radius (docs/protocol.md section 6): the centre plus 14 points
 KERNEL_15 = [
     (0, 0, 0), (-0.498206, 0.418268, 0.117367), (-0.241236, -0.342140, -0.511548), (-0.282881, -0.586143, 0.115532),
     (0.290540, -0.100932, -0.585091), (0.428200, 0.399299, -0.306818), (-0.635865, -0.081964, -0.160904),
@@ -191,8 +191,13 @@ class PointBackbone(nn.Module):
         self.out_proj = nn.Linear(2 * d, output_dim)
 
     def forward(self, feats, points, neighbors, subsampling, upsampling):
-        """feats (N0, C_in); points / neighbors: 4 levels; subsampling / upsampling: 3 tables each."""
-        p, nb, sub, up = points, neighbors, subsampling, upsampling
+        """feats (N0, C_in); points / neighbors: 4 levels; subsampling / upsampling: 3 tables each.
+        Returns the level-0 output (N0, output_dim) and the decoder / encoder maps of levels 1-3."""
+        return self.decode(self.encode(feats, points, neighbors, subsampling), points, upsampling)
+
+    def encode(self, feats, points, neighbors, subsampling) -> list:
+        """The encoder's features of levels 0-3: (N0, 2d), (N1, 4d), (N2, 8d), (N3, 16d)."""
+        p, nb, sub = points, neighbors, subsampling
         f1 = self.encoder1_2(p[0], p[0], self.encoder1_1(p[0], p[0], feats, nb[0]), nb[0])
         f2 = self.encoder2_1(p[1], p[0], f1, sub[0])
         f2 = self.encoder2_3(p[1], p[1], self.encoder2_2(p[1], p[1], f2, nb[1]), nb[1])
@@ -200,6 +205,12 @@ class PointBackbone(nn.Module):
         f3 = self.encoder3_3(p[2], p[2], self.encoder3_2(p[2], p[2], f3, nb[2]), nb[2])
         f4 = self.encoder4_1(p[3], p[2], f3, sub[2])
         f4 = self.encoder4_3(p[3], p[3], self.encoder4_2(p[3], p[3], f4, nb[3]), nb[3])
+        return [f1, f2, f3, f4]
+
+    def decode(self, enc: list, points, upsampling) -> list:
+        """The decoder on :meth:`encode`'s features (the coarsest may be changed first)."""
+        f1, f2, f3, f4 = enc
+        p, up = points, upsampling
         l3 = self.decoder3(torch.cat([knn_interpolate(p[2], p[3], f4, up[2]), f3], 1))
         l2 = self.decoder2(torch.cat([knn_interpolate(p[1], p[2], l3, up[1]), f2], 1))
         l1 = self.decoder1(torch.cat([knn_interpolate(p[0], p[1], l2, up[0]), f1], 1))

@@ -76,7 +76,7 @@ def match_input(model: MATR, inp: MATRInput, device: str = "cpu", coarse_k: int 
                 coarse_threshold: float | None = None, fine_k: int | None = None,
                 fine_threshold: float | None = None, image_precision: str = "fp32",
                 fine_stride: int = 2) -> dict[str, np.ndarray]:
-    """Coarse-to-fine matching of one prepared input (PROTOCOL.md section 6); ``image_precision``
+    """Coarse-to-fine matching of one prepared input (docs/protocol.md section 6); ``image_precision``
     as in :meth:`MATR.encode` (``bf16`` is an opt-in approximation, not the reference).
     ``fine_stride``: the patch pixels fine matching compares, every second row and column (2, the
     reference) or every pixel (1: four times the candidates, a grid twice as fine; not the reference).
@@ -130,7 +130,7 @@ class TeacherMatcher(Matcher):
         depth_mask: mask image patches without query depth, as the reference (default true).
         precision: ``fp32`` (default: the reference's arithmetic) or ``bf16``: image backbone in
             bfloat16 autocast, several times faster on CPUs with AMX; an approximation (see
-            reports/benchmarks.md for its effect), recorded in run.json like every param.
+            docs/benchmarks.md for its effect), recorded in run.json like every param.
 
     The reference reads the query depth at inference only to drop image patches that have no
     depth pixel; the harness therefore gives this matcher the depth (``uses_query_depth``) and

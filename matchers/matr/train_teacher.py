@@ -1,6 +1,6 @@
 """Training task of the teacher (``i2pbench train teacher``), run by :class:`i2pbench.training.Trainer`.
 
-Samples follow PROTOCOL.md section 3: the train clouds are subsampled to the preset's
+Samples follow docs/protocol.md section 3: the train clouds are subsampled to the preset's
 ``max_points_train`` (seeded per step), augmented (rotation about the centroid, translation, 2.5 mm
 noise; the ground truth updated), and the pixel-point and patch ground truth is computed on the
 augmented cloud. ``--param photometric=S`` adds photometric jitter of the image (not in the
@@ -17,14 +17,14 @@ import numpy as np
 
 from i2pbench.loader import PreparedPairs, random_subset, stable_seed
 from i2pbench.params import cast_fields, unknown_name_error
-from .pyramid import calibrate_neighbor_limits
 
 from .inputs import build_input, photometric_jitter
 from .losses import LossConfig, teacher_loss
 from .model import MATR, preset
+from .pyramid import calibrate_neighbor_limits
 from .teacher import CHECKPOINT_FORMAT, TeacherMatcher, load_checkpoint
 
-# per-preset optimisation defaults; the paper's are PROTOCOL.md section 7. The CPU preset sees
+# per-preset optimisation defaults; the paper's are docs/protocol.md section 6. The CPU preset sees
 # a few dozen pairs per epoch, so it decays more gently per epoch. Higher rates (3e-4, 1e-3)
 # collapse every feature of a modality onto one vector within ~10 steps and stay there (see
 # reports/teacher_cpu.md); 1e-4, the reference rate, escapes that plateau.

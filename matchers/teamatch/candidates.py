@@ -1,4 +1,4 @@
-"""Training-time candidates M = {(u_j, x_j, s_j, g_j)} from the teacher's current features (TEAMATCH.md).
+"""Training-time candidates M = {(u_j, x_j, s_j, g_j)} from the teacher's current features (docs/teamatch.md).
 
 Coarse patch pairs: the teacher's mutual top-k pairs (as at inference; never empty, coarse matching
 falls back to 96 pairs), plus the ground-truth patch pairs when ``add_gt_pairs`` (the literal
@@ -15,7 +15,6 @@ until the cap (~5 pairs at 480x640).
 from __future__ import annotations
 
 import torch
-
 from i2pbench_matchers.matr.matching import coarse_matching, image_patch_pixels
 
 from .config import TeaMatchConfig

@@ -1,4 +1,4 @@
-"""TeaMatch settings (TEAMATCH.md defaults) and the named ablations of the paper's Tables 4-6."""
+"""TeaMatch settings (docs/teamatch.md defaults) and the named ablations of the paper's Tables 4-6."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ class TeaMatchConfig:
     pose_grad: str = "full"             # full (differentiable PnP) or proxy (detached solve)
     pose_steps: int = 10
     pose_max_candidates: int = 512      # meta candidates fed to the weighted PnP (subset; ours)
-    # the corrected readings (TEAMATCH.md "Corrections"); `--ablation reading=literal` restores the
+    # the corrected readings (docs/teamatch.md, "Readings where the paper is open"); `--ablation reading=literal` restores the
     # first implementation's literal readings as one ablation row
     logit_center: float = 0.5           # s_j = (cos - center) / T: 0 at the teacher's fine threshold (literal: 0)
     probe_output: str = "clamp"         # p_j = clamp(P_meta, 0, 1) | sigmoid (literal) | logit (probes fit s_j / tau)

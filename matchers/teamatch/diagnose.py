@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 
 import torch
-
 from i2pbench_matchers.matr.losses import teacher_loss
 
 from .candidates import training_candidates

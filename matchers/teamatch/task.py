@@ -13,11 +13,11 @@ from dataclasses import asdict, fields
 
 import torch
 import torch.nn as nn
-
-from i2pbench.params import cast_fields
 from i2pbench_matchers.matr.model import MATR
 from i2pbench_matchers.matr.teacher import TeacherMatcher
 from i2pbench_matchers.matr.train_teacher import TeacherTask
+
+from i2pbench.params import cast_fields
 
 from .candidates import training_candidates
 from .config import ABLATIONS, TeaMatchConfig
@@ -42,6 +42,11 @@ class TeaMatchTask(TeacherTask):
     checkpoint to fine-tune from) and ``ablation`` (a name of config.ABLATIONS)."""
 
     name = "teamatch"
+    # settings added after runs were saved without them, with the value that reproduces those runs
+    # (a run saved before the pose gate resumes with `--param pose_min_inlier_ratio=0`)
+    legacy_config_values = {("teamatch", "pose_min_inlier_ratio"): 0.0}
+    # the named ablations `--ablation` accepts (an experiment arm with ablation = "*" runs each)
+    ablations = tuple(ABLATIONS)
 
     def __init__(self, data, preset_name: str = "cpu", params: dict | None = None):
         params = dict(params or {})

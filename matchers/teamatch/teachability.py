@@ -4,7 +4,7 @@ Per sample: z_j = phi([f_I | f_P | c_I | c_P | u_hat | x_hat]); for each degrada
 blocks of the concatenation are degraded (low-rank acts after phi), h = W_B,m z~ (d_h wide), the
 ridge solution W* = (H_t^T H_t + lambda I)^-1 H_t^T Y_t is fitted on the teach split in float64 and
 detached, P_meta = H_m W* keeps its gradient, and L_corr, L_inlier, L_pose are computed on the meta
-split (TEAMATCH.md). Everything here exists only during training.
+split (docs/teamatch.md). Everything here exists only during training.
 """
 
 from __future__ import annotations

@@ -1,0 +1,288 @@
+"""Experiments as files: ``experiments/*.toml`` run by ``i2pbench experiment run FILE``.
+
+An experiment names its arms (a trainer, its data, preset, parameters, seeds and step budget),
+how each trained model is evaluated, and the report that sets the arms side by side::
+
+    name = "7scenes-mini-scratch"
+    description = "teacher and TeaMatch from scratch at one budget"
+
+    [[arm]]
+    name = "teacher"                 # runs/<experiment>/<arm>-s<seed>/ (the training run)
+    trainer = "teacher"              # an i2pbench.trainers entry (i2pbench train NAME)
+    data = "data/7scenes-mini"
+    seeds = [1, 2, 3]
+    max_steps = 3654
+    init = ""                        # "", a file, a zoo name, or "arm:NAME" (that arm's model of the same seed)
+    params = { photometric = 0.5 }   # --param key=value
+    settings = { precision = "bf16", threads = 1, workers = 0, val_pairs = 0 }   # other train options
+    matcher = "teacher"              # the matcher that evaluates the model (default: the trainer's name)
+    ablation = ""                    # a named ablation of the trainer, or "*": one arm per name the
+                                     # trainer declares (its `ablations`), named <arm>-<ablation>
+
+    [evaluation]
+    data = "data/7scenes-mini"       # default: the first arm's data
+    occlusion = [0.2, 0.4, 0.6]      # 0 is always included
+    ransac_seeds = 1
+
+    [report]
+    delta_against = "teacher"        # optional: table_delta.tex against this arm
+
+Every step is a command of its own (``i2pbench train ... --resume``, ``i2pbench eval``,
+``i2pbench report``), so a killed experiment continues where it stopped when run again: a
+finished training is recognised by its ``model.pt`` (trained to ``max_steps``), evaluations
+resume from their cached predictions. ``--time-budget`` bounds the training minutes of one
+invocation; ``--parallel N`` trains up to N arms at once (give each ``threads = 1`` on a
+two-core machine). Ablation names are checked by the trainer itself (``--ablation``).
+"""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomllib
+
+_TOP = {"name", "description", "arm", "evaluation", "report"}
+_ARM = {"name", "trainer", "data", "preset", "seeds", "max_steps", "init", "params", "settings", "matcher", "ablation"}
+# train options an arm may set under `settings` (the CLI flag is the key with - for _)
+_SETTINGS = {"lr", "batch", "precision", "threads", "workers", "val_pairs", "val_every", "checkpoint_every",
+             "warmup_steps", "epochs", "snapshot_every", "scratch"}
+_EVAL = {"data", "occlusion", "ransac_seeds", "solver", "split"}
+_REPORT = {"delta_against"}
+
+
+class ExperimentError(ValueError):
+    pass
+
+
+@dataclass
+class Arm:
+    name: str
+    trainer: str
+    data: str
+    seeds: list[int]
+    max_steps: int
+    preset: str = "cpu"
+    init: str = ""
+    params: dict = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+    matcher: str = ""
+    ablation: str = ""
+
+    def run_dir(self, root: Path, seed: int) -> Path:
+        return root / f"{self.name}-s{seed}"
+
+
+@dataclass
+class Experiment:
+    name: str
+    description: str
+    arms: list[Arm]
+    evaluation: dict
+    report: dict
+    source: Path
+
+    @property
+    def root(self) -> Path:
+        return Path("runs") / self.name
+
+
+def _check_keys(where: str, got: dict, allowed: set[str]) -> None:
+    unknown = sorted(set(got) - allowed)
+    if unknown:
+        import difflib
+
+        hints = [f"{k} (did you mean {m[0]}?)" if (m := difflib.get_close_matches(k, sorted(allowed), 1)) else k
+                 for k in unknown]
+        raise ExperimentError(f"{where}: unknown key(s) {', '.join(hints)}; known: {', '.join(sorted(allowed))}")
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Parse and check an experiment file (unknown keys, missing fields, wrong types, arm references)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ExperimentError(f"{path}: no such experiment file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ExperimentError(f"{path}: {exc}") from None
+    _check_keys(str(path), data, _TOP)
+    if not isinstance(data.get("name"), str) or not data["name"] or "/" in data["name"] or ".." in data["name"]:
+        raise ExperimentError(f"{path}: `name` must be a plain folder name (runs/<name>/)")
+    arms = []
+    for i, row in enumerate(data.get("arm", []), 1):
+        where = f"{path}: arm #{i}"
+        _check_keys(where, row, _ARM)
+        for key in ("name", "trainer", "data", "seeds", "max_steps"):
+            if key not in row:
+                raise ExperimentError(f"{where}: missing `{key}`")
+        if not (isinstance(row["seeds"], list) and row["seeds"] and all(isinstance(s, int) for s in row["seeds"])):
+            raise ExperimentError(f"{where}: `seeds` must be a non-empty list of integers")
+        if not isinstance(row["max_steps"], int) or row["max_steps"] <= 0:
+            raise ExperimentError(f"{where}: `max_steps` must be a positive integer")
+        _check_keys(f"{where} settings", row.get("settings", {}), _SETTINGS)
+        if row.get("ablation") == "*":
+            arms += _ablation_arms(where, row)
+        else:
+            arms.append(Arm(**row))
+    if not arms:
+        raise ExperimentError(f"{path}: no [[arm]]")
+    names = [a.name for a in arms]
+    if len(set(names)) != len(names):
+        raise ExperimentError(f"{path}: arm names repeat ({', '.join(names)})")
+    for a in arms:
+        if a.init.startswith("arm:"):
+            other = a.init[4:]
+            if other not in names or names.index(other) >= names.index(a.name):
+                raise ExperimentError(f"{path}: arm {a.name!r}: init {a.init!r} must name an earlier arm")
+            src = arms[names.index(other)]
+            if not set(a.seeds) <= set(src.seeds):
+                raise ExperimentError(f"{path}: arm {a.name!r}: seeds {a.seeds} are not all trained by arm {other!r}")
+    ev = data.get("evaluation", {})
+    _check_keys(f"{path} [evaluation]", ev, _EVAL)
+    rep = data.get("report", {})
+    _check_keys(f"{path} [report]", rep, _REPORT)
+    if rep.get("delta_against") and rep["delta_against"] not in names:
+        raise ExperimentError(f"{path}: [report] delta_against {rep['delta_against']!r} is not an arm ({', '.join(names)})")
+    return Experiment(data["name"], data.get("description", ""), arms, ev, rep, path)
+
+
+def _ablation_arms(where: str, row: dict) -> list[Arm]:
+    """``ablation = "*"``: one arm per ablation the trainer itself declares (never a copied list)."""
+    from .training import trainer_task
+
+    try:
+        names = tuple(getattr(trainer_task(row["trainer"]), "ablations", ()))
+    except LookupError as exc:
+        raise ExperimentError(f"{where}: {exc}") from None
+    if not names:
+        raise ExperimentError(f"{where}: trainer {row['trainer']!r} declares no ablations for ablation = \"*\"")
+    return [Arm(**(row | {"name": f"{row['name']}-{n.replace('=', '-')}", "ablation": n})) for n in names]
+
+
+def _i2pbench() -> list[str]:
+    return [sys.executable, "-m", "i2pbench.cli"]
+
+
+def train_command(exp: Experiment, arm: Arm, seed: int, minutes: float = 0.0) -> list[str]:
+    """The ``i2pbench train`` command of one arm and seed (resumable: --resume when a checkpoint exists)."""
+    out = arm.run_dir(exp.root, seed)
+    cmd = _i2pbench() + ["train", arm.trainer, "--data", arm.data, "--out", str(out), "--preset", arm.preset,
+                         "--max-steps", str(arm.max_steps), "--seed", str(seed)]
+    if arm.init:
+        init = arm.run_dir(exp.root, seed).parent / f"{arm.init[4:]}-s{seed}" / "model.pt" \
+            if arm.init.startswith("arm:") else arm.init
+        cmd += ["--init", str(init)]
+    for key, value in sorted(arm.params.items()):
+        cmd += ["--param", f"{key}={value}"]
+    if arm.ablation:
+        cmd += ["--ablation", arm.ablation]
+    for key, value in sorted(arm.settings.items()):
+        flag = key.replace("_", "-")
+        if isinstance(value, bool):   # typer's --flag / --no-flag
+            cmd.append(f"--{flag}" if value else f"--no-{flag}")
+        else:
+            cmd += [f"--{flag}", str(value)]
+    if minutes > 0:
+        cmd += ["--time-budget", f"{minutes:.2f}"]
+    if (out / "checkpoint.pt").is_file():
+        cmd.append("--resume")
+    return cmd
+
+
+def trained_steps(run_dir: Path) -> int:
+    """Steps of the model a training run exported (0 when there is none yet)."""
+    from .files import load_torch_file
+
+    try:
+        return int(load_torch_file(run_dir / "model.pt", what="exported model")["trained_steps"])
+    except Exception:   # missing or partly written: not trained yet
+        return 0
+
+
+def eval_command(exp: Experiment, arm: Arm, seed: int) -> list[str]:
+    ev = exp.evaluation
+    occ = ",".join(f"{x:g}" for x in ev.get("occlusion", [])) or "0"
+    cmd = _i2pbench() + ["eval", "--matcher", arm.matcher or arm.trainer,
+                         "--checkpoint", str(arm.run_dir(exp.root, seed) / "model.pt"),
+                         "--data", ev.get("data", exp.arms[0].data), "--out", str(exp.root / "eval" / f"{arm.name}-s{seed}"),
+                         "--occlusion", occ, "--ransac-seeds", str(ev.get("ransac_seeds", 1)),
+                         "--solver", ev.get("solver", "opencv"), "--split", ev.get("split", "test")]
+    return cmd
+
+
+def report_command(exp: Experiment) -> list[str]:
+    cmd = _i2pbench() + ["report", "--overwrite", "--out", str(exp.root / "report")]
+    for arm in exp.arms:
+        for seed in arm.seeds:
+            cmd += ["--results", f"{exp.root / 'eval' / f'{arm.name}-s{seed}'}:{arm.name}"]
+    if exp.report.get("delta_against"):
+        cmd += ["--delta-against", exp.report["delta_against"]]
+    return cmd
+
+
+def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int = 1, dry_run: bool = False,
+                   echo=print) -> bool:
+    """Train every arm and seed (up to ``parallel`` at once, an arm after the arm it starts from),
+    then evaluate and report. Returns True when everything is done, False when the time budget
+    ran out first (run the same command again to continue)."""
+    deadline = time.monotonic() + 60.0 * time_budget_min if time_budget_min > 0 else None
+    jobs = [(a, s) for a in exp.arms for s in a.seeds]
+
+    def done(arm: Arm, seed: int) -> bool:
+        return trained_steps(arm.run_dir(exp.root, seed)) >= arm.max_steps
+
+    def ready(arm: Arm, seed: int) -> bool:
+        if not arm.init.startswith("arm:"):
+            return True
+        src = next(a for a in exp.arms if a.name == arm.init[4:])
+        return done(src, seed)
+
+    if dry_run:
+        for a, s in jobs:
+            echo(shlex.join(train_command(exp, a, s)))
+        for a, s in jobs:
+            echo(shlex.join(eval_command(exp, a, s)))
+        echo(shlex.join(report_command(exp)))
+        return True
+    running: list[tuple[subprocess.Popen, Arm, int]] = []
+    pending = [(a, s) for a, s in jobs if not done(a, s)]
+    out_of_time = False
+    while pending or running:
+        for proc, a, s in list(running):
+            if proc.poll() is not None:
+                running.remove((proc, a, s))
+                if proc.returncode != 0:
+                    raise ExperimentError(f"training {a.name} seed {s} failed (exit {proc.returncode}); "
+                                          f"see {a.run_dir(exp.root, s)}")
+                if not done(a, s):
+                    out_of_time = True   # stopped by its time budget: leave the rest for the next call
+        left = None if deadline is None else (deadline - time.monotonic()) / 60.0
+        if out_of_time or (left is not None and left < 0.5):
+            out_of_time = True
+            if not running:
+                break
+        else:
+            for a, s in [j for j in pending if ready(*j)][:max(0, parallel - len(running))]:
+                cmd = train_command(exp, a, s, left or 0.0)
+                echo(shlex.join(cmd))
+                running.append((subprocess.Popen(cmd), a, s))
+                pending.remove((a, s))
+            if not running and pending:   # nothing can start: an arm waits on one that cannot finish
+                raise ExperimentError(f"{exp.source}: arms {[a.name for a, _ in pending]} wait on unfinished arms")
+        time.sleep(1.0)
+    if out_of_time:
+        echo(f"time budget spent; continue with the same command (`i2pbench experiment run {exp.source}`)")
+        return False
+    for a, s in jobs:
+        cmd = eval_command(exp, a, s)
+        echo(shlex.join(cmd))
+        subprocess.run(cmd, check=True)
+    cmd = report_command(exp)
+    echo(shlex.join(cmd))
+    subprocess.run(cmd, check=True)
+    return True

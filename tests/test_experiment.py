@@ -1,0 +1,115 @@
+"""Experiments as files: checked on load, run end to end (train -> eval -> report), resumed
+without retraining, stopped by their time budget; the shipped experiment files all parse."""
+
+import json
+from pathlib import Path
+
+import pytest
+from conftest import REPO
+from typer.testing import CliRunner
+
+from i2pbench.cli import app
+from i2pbench.experiment import ExperimentError, load_experiment, train_command
+
+runner = CliRunner()
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_the_shipped_experiments_parse_and_name_real_trainers():
+    from i2pbench.training import trainer_task
+
+    files = sorted((REPO / "experiments").glob("*.toml"))
+    assert files
+    for f in files:
+        exp = load_experiment(f)
+        for arm in exp.arms:
+            trainer_task(arm.trainer)        # an unknown trainer raises
+
+
+def test_bad_files_are_refused_with_the_reason(tmp_path):
+    base = 'name = "x"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\nseeds = [1]\nmax_steps = 2\n'
+    cases = {
+        base + "sedes = 1\n": "did you mean seeds",
+        base.replace("seeds = [1]", "seeds = []"): "non-empty list",
+        base.replace("max_steps = 2", "max_steps = 0"): "positive integer",
+        base + '[[arm]]\nname = "b"\ntrainer = "teamatch"\ndata = "d"\nseeds = [2]\nmax_steps = 1\ninit = "arm:a"\n':
+            "not all trained by arm 'a'",
+        base + '[[arm]]\nname = "b"\ntrainer = "teamatch"\ndata = "d"\nseeds = [1]\nmax_steps = 1\ninit = "arm:c"\n':
+            "must name an earlier arm",
+        base + '[report]\ndelta_against = "zzz"\n': "is not an arm",
+        base.replace('name = "x"', 'name = "../x"'): "plain folder name",
+        base + "[arm.settings]\nthreds = 1\n": "did you mean threads",
+    }
+    for i, (text, message) in enumerate(cases.items()):
+        with pytest.raises(ExperimentError, match=message):
+            load_experiment(_write(tmp_path / f"{i}.toml", text))
+
+
+def test_an_experiment_trains_evaluates_reports_and_resumes(tiny_synthetic, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    data = tiny_synthetic[2].out
+    f = _write(tmp_path / "tiny.toml", f'''
+name = "tiny"
+[[arm]]
+name = "teacher"
+trainer = "teacher"
+data = "{data}"
+seeds = [1]
+max_steps = 2
+params = {{ max_points_train = 1500 }}
+settings = {{ workers = 0, val_pairs = 0, threads = 1 }}
+
+[[arm]]
+name = "teamatch"
+trainer = "teamatch"
+data = "{data}"
+seeds = [1]
+max_steps = 1
+init = "arm:teacher"
+params = {{ max_points_train = 1500 }}
+settings = {{ workers = 0, val_pairs = 0, threads = 1 }}
+
+[evaluation]
+occlusion = [0.3]
+
+[report]
+delta_against = "teacher"
+''')
+    exp = load_experiment(f)
+    assert "--init" in train_command(exp, exp.arms[1], 1) and "runs/tiny/teacher-s1/model.pt" in \
+        " ".join(train_command(exp, exp.arms[1], 1))
+    res = runner.invoke(app, ["experiment", "run", str(f)])
+    assert res.exit_code == 0, res.output
+    report = tmp_path / "runs" / "tiny" / "report"
+    assert {"table2_summary.tex", "table7_occlusion.tex", "table_delta.tex"} <= {p.name for p in report.iterdir()}
+    run = json.loads((tmp_path / "runs" / "tiny" / "teamatch-s1" / "run.json").read_text())
+    assert run["config"]["init"].endswith("runs/tiny/teacher-s1/model.pt")
+    stamp = (tmp_path / "runs" / "tiny" / "teacher-s1" / "model.pt").stat().st_mtime_ns
+    again = runner.invoke(app, ["experiment", "run", str(f)])       # finished arms are not trained again
+    assert again.exit_code == 0, again.output
+    assert " train " not in again.output
+    assert (tmp_path / "runs" / "tiny" / "teacher-s1" / "model.pt").stat().st_mtime_ns == stamp
+
+
+def test_a_spent_time_budget_stops_and_says_how_to_continue(tmp_path, tiny_synthetic):
+    f = _write(tmp_path / "b.toml", f'name = "b"\n[[arm]]\nname = "a"\ntrainer = "teacher"\n'
+               f'data = "{tiny_synthetic[2].out}"\nseeds = [1]\nmax_steps = 5\n')
+    res = runner.invoke(app, ["experiment", "run", str(f), "--time-budget", "0.1"])
+    assert res.exit_code == 3 and "continue with the same command" in res.output
+
+
+def test_ablation_star_runs_every_ablation_the_trainer_declares(tmp_path):
+    from i2pbench_matchers.teamatch.config import ABLATIONS
+
+    exp = load_experiment(REPO / "experiments" / "teamatch-ablations-7scenes-mini.toml")
+    tm = [a for a in exp.arms if a.trainer == "teamatch"]
+    assert [a.ablation for a in tm] == list(ABLATIONS)          # the config's own names, none copied
+    assert all("--ablation" in train_command(exp, a, 1) for a in tm)
+    f = _write(tmp_path / "x.toml", 'name = "x"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\n'
+               'seeds = [1]\nmax_steps = 2\nablation = "*"\n')
+    with pytest.raises(ExperimentError, match="declares no ablations"):
+        load_experiment(f)

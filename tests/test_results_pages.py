@@ -1,0 +1,72 @@
+"""The committed pages are what `i2pbench results build` makes from the committed results, and
+`results add` / `results build` work on a fresh run."""
+
+import shutil
+
+import pytest
+from conftest import REPO
+from typer.testing import CliRunner
+
+from i2pbench.cli import app
+from i2pbench.results import README_END, README_START, build_pages
+
+runner = CliRunner()
+
+
+def test_committed_pages_and_readme_table_equal_a_rebuild(tmp_path, monkeypatch):
+    """Every LaTeX table and page under reports/<card>/ and the README's results block, rebuilt from
+    results/ (figures are drawn by matplotlib, whose bytes vary by version: they are not compared)."""
+    monkeypatch.chdir(REPO)          # rows name their checkpoints relative to the repository
+    readme = tmp_path / "README.md"
+    shutil.copy(REPO / "README.md", readme)
+    build_pages(REPO / "results", tmp_path / "reports", figures=False, readme=readme)
+    cards = sorted(p.name for p in (REPO / "results").iterdir() if p.is_dir())
+    assert cards and cards == sorted(p.name for p in (tmp_path / "reports").iterdir() if p.is_dir())
+    assert (tmp_path / "reports" / "README.md").read_text() == (REPO / "reports" / "README.md").read_text()
+    for card in cards:
+        made = sorted(p.name for p in (tmp_path / "reports" / card).iterdir())
+        committed = sorted(p.name for p in (REPO / "reports" / card).iterdir() if p.suffix in (".tex", ".md"))
+        assert made == committed, card
+        for name in made:
+            assert (tmp_path / "reports" / card / name).read_text() == (REPO / "reports" / card / name).read_text(), \
+                f"reports/{card}/{name} differs from a rebuild: run `i2pbench results build`"
+    assert readme.read_text() == (REPO / "README.md").read_text(), "README results block: run `i2pbench results build`"
+    block = readme.read_text().split(README_START)[1].split(README_END)[0]
+    assert block.count("\n|") >= 3
+
+
+def test_add_and_build_a_page_from_a_fresh_run(tiny_synthetic, tmp_path):
+    data = str(tiny_synthetic[2].out)
+    for name, ratio in (("clean", "0"), ("noisy", "0.6")):
+        assert runner.invoke(app, ["eval", "--matcher", "oracle", "--param", f"outlier_ratio={ratio}", "--data", data,
+                                   "--out", str(tmp_path / name), "--occlusion", "0.3"]).exit_code == 0
+        res = runner.invoke(app, ["results", "add", "--run", str(tmp_path / name), "--name", f"oracle-{name}",
+                                  "--root", str(tmp_path / "results")])
+        assert res.exit_code == 0, res.output
+    row = tmp_path / "results" / "synthetic" / "oracle-clean" / "occlusion-0.30"
+    assert (row / "run.json").is_file() and not (row / "predictions").exists()
+    refused = runner.invoke(app, ["results", "add", "--run", str(tmp_path / "clean"), "--name", "oracle-clean",
+                                  "--root", str(tmp_path / "results")])
+    assert refused.exit_code == 2 and "--overwrite" in refused.output
+    (tmp_path / "results" / "synthetic" / "page.toml").write_text(
+        'title = "tiny"\nrows = ["oracle-noisy", "oracle-clean"]\nheadline = ["oracle-clean"]\n'
+        'delta_against = "oracle-clean"\n')
+    res = runner.invoke(app, ["results", "build", "--root", str(tmp_path / "results"), "--out",
+                              str(tmp_path / "reports"), "--no-figures", "--readme", str(tmp_path / "none.md")])
+    assert res.exit_code == 0, res.output
+    page = (tmp_path / "reports" / "synthetic" / "README.md").read_text()
+    assert page.index("`oracle-noisy`") < page.index("`oracle-clean`") and "under occlusion" in page
+    assert (tmp_path / "reports" / "synthetic" / "table_delta.tex").is_file()
+    (tmp_path / "results" / "synthetic" / "page.toml").write_text('rows = ["oracle-gone"]\n')
+    bad = runner.invoke(app, ["results", "build", "--root", str(tmp_path / "results"), "--out", str(tmp_path / "r2")])
+    assert bad.exit_code == 2 and "rows without results: oracle-gone" in bad.output
+
+
+@pytest.mark.parametrize("text", ["no markers here\n"])
+def test_a_readme_without_the_block_is_refused(tmp_path, text):
+    from i2pbench.report import ReportError
+    from i2pbench.results import update_readme
+
+    (tmp_path / "R.md").write_text(text)
+    with pytest.raises(ReportError, match="no generated results block"):
+        update_readme(tmp_path / "R.md", [])
