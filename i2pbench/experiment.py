@@ -236,11 +236,10 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
     def done(arm: Arm, seed: int) -> bool:
         return trained_steps(arm.run_dir(exp.root, seed)) >= arm.max_steps
 
+    finished = {(a.name, s) for a, s in jobs if done(a, s)}   # read once, then kept as runs end
+
     def ready(arm: Arm, seed: int) -> bool:
-        if not arm.init.startswith("arm:"):
-            return True
-        src = next(a for a in exp.arms if a.name == arm.init[4:])
-        return done(src, seed)
+        return not arm.init.startswith("arm:") or (arm.init[4:], seed) in finished
 
     if dry_run:
         for a, s in jobs:
@@ -250,7 +249,7 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
         echo(shlex.join(report_command(exp)))
         return True
     running: list[tuple[subprocess.Popen, Arm, int]] = []
-    pending = [(a, s) for a, s in jobs if not done(a, s)]
+    pending = [(a, s) for a, s in jobs if (a.name, s) not in finished]
     out_of_time = False
     while pending or running:
         for proc, a, s in list(running):
@@ -259,7 +258,9 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
                 if proc.returncode != 0:
                     raise ExperimentError(f"training {a.name} seed {s} failed (exit {proc.returncode}); "
                                           f"see {a.run_dir(exp.root, s)}")
-                if not done(a, s):
+                if done(a, s):
+                    finished.add((a.name, s))
+                else:
                     out_of_time = True   # stopped by its time budget: leave the rest for the next call
         left = None if deadline is None else (deadline - time.monotonic()) / 60.0
         if out_of_time or (left is not None and left < 0.5):
