@@ -68,8 +68,9 @@ def choose_checkpoint(checkpoint: str | None, matcher: str, data: Path) -> tuple
     zoo = load_zoo()
     if not any(e.matcher == matcher for e in zoo.values()):
         return None, None          # a matcher without weights (oracle, random): nothing to choose, nothing read
-    entry = default_entry(matcher, card_of(data), zoo)
-    return entry.verified_path(), f"checkpoint: {entry.name} ({entry.path}), the zoo's {matcher} for {card_of(data)}"
+    card = card_of(data)
+    entry = default_entry(matcher, card, zoo)
+    return entry.verified_path(), f"checkpoint: {entry.name} ({entry.path}), the zoo's {matcher} for {card}"
 
 
 def init_for_training(trainer: str, init: str | None, data: Path, scratch: bool) -> tuple[Path | None, str | None]:
@@ -83,10 +84,11 @@ def init_for_training(trainer: str, init: str | None, data: Path, scratch: bool)
         return path, (f"init: zoo model {init} ({path})" if str(path) != str(init) else None)
     if trainer != "teamatch" or scratch:
         return None, None
-    entry: ZooEntry | None = default_entry("teacher", card_of(data), load_zoo())
+    card = card_of(data)
+    entry: ZooEntry | None = default_entry("teacher", card, load_zoo())
     if entry is None:
         return None, "init: none (the zoo has no teacher); training from scratch"
-    return entry.verified_path(), (f"init: {entry.name} ({entry.path}), the zoo's teacher for {card_of(data)} "
+    return entry.verified_path(), (f"init: {entry.name} ({entry.path}), the zoo's teacher for {card} "
                                    "(--scratch to start from random weights)")
 
 
