@@ -683,6 +683,8 @@ def train_cmd(
     init: Optional[str] = typer.Option(None, help="start from this checkpoint's weights: a file or a zoo name "
                                        "(teamatch default: the zoo's teacher for the card)"),
     scratch: bool = typer.Option(False, help="teamatch: start from random weights instead of the zoo's teacher"),
+    mix: list[str] = typer.Option([], "--mix", help="FOLDER[:WEIGHT]: another prepared folder whose train pairs are "
+                                  "drawn with --data's (weight 1; repeatable; default weight 1)"),
     ablation: Optional[str] = typer.Option(None, help="named ablation, e.g. losses=corr+pose, split=random, modes=image"),
     precision: str = typer.Option("fp32", help="forward arithmetic: fp32 (reference) or bf16 (autocast, float32 weights); "
                                   "a resumed run keeps its own"),
@@ -722,6 +724,8 @@ def train_cmd(
             params["init"] = str(init)
         if ablation:
             params["ablation"] = ablation
+        if mix:
+            params["mix"] = list(mix)
         task = task_cls(data, preset, params)
     except (LookupError, ValueError, FileNotFoundError) as exc:
         console.print(f"[red]error:[/] {escape(str(exc))}", soft_wrap=True)

@@ -19,8 +19,11 @@ how each trained model is evaluated, and the report that sets the arms side by s
     ablation = ""                    # a named ablation of the trainer, or "*": one arm per name the
                                      # trainer declares (its `ablations`), named <arm>-<ablation>
 
+    mix = ["data/synthetic-train:2"] # more train folders drawn with `data`'s (--mix FOLDER[:WEIGHT])
+
     [evaluation]
-    data = "data/7scenes-mini"       # default: the first arm's data
+    data = "data/7scenes-mini"       # default: the first arm's data; a list = every card, each in
+                                     # eval/<folder name>/ and report/<folder name>/
     occlusion = [0.2, 0.4, 0.6]      # 0 is always included
     ransac_seeds = 1
 
@@ -47,7 +50,8 @@ from pathlib import Path
 import tomllib
 
 _TOP = {"name", "description", "arm", "evaluation", "report"}
-_ARM = {"name", "trainer", "data", "preset", "seeds", "max_steps", "init", "params", "settings", "matcher", "ablation"}
+_ARM = {"name", "trainer", "data", "preset", "seeds", "max_steps", "init", "params", "settings", "matcher", "ablation",
+        "mix"}
 # train options an arm may set under `settings` (the CLI flag is the key with - for _)
 _SETTINGS = {"lr", "batch", "precision", "threads", "workers", "val_pairs", "val_every", "checkpoint_every",
              "warmup_steps", "epochs", "snapshot_every", "scratch"}
@@ -72,6 +76,7 @@ class Arm:
     settings: dict = field(default_factory=dict)
     matcher: str = ""
     ablation: str = ""
+    mix: list = field(default_factory=list)
 
     def run_dir(self, root: Path, seed: int) -> Path:
         return root / f"{self.name}-s{seed}"
@@ -125,6 +130,9 @@ def load_experiment(path: str | Path) -> Experiment:
         if not isinstance(row["max_steps"], int) or row["max_steps"] <= 0:
             raise ExperimentError(f"{where}: `max_steps` must be a positive integer")
         _check_keys(f"{where} settings", row.get("settings", {}), _SETTINGS)
+        mix = row.get("mix", [])
+        if not (isinstance(mix, list) and all(isinstance(m, str) and m for m in mix)):
+            raise ExperimentError(f"{where}: `mix` must be a list of \"FOLDER[:WEIGHT]\" strings")
         if row.get("ablation") == "*":
             arms += _ablation_arms(where, row)
         else:
@@ -144,6 +152,10 @@ def load_experiment(path: str | Path) -> Experiment:
                 raise ExperimentError(f"{path}: arm {a.name!r}: seeds {a.seeds} are not all trained by arm {other!r}")
     ev = data.get("evaluation", {})
     _check_keys(f"{path} [evaluation]", ev, _EVAL)
+    cards = ev.get("data", "")
+    if not (isinstance(cards, str) or (isinstance(cards, list) and cards and all(isinstance(c, str) for c in cards)
+                                       and len({Path(c).name for c in cards}) == len(cards))):
+        raise ExperimentError(f"{path}: [evaluation] data must be a folder or a list of folders with distinct names")
     rep = data.get("report", {})
     _check_keys(f"{path} [report]", rep, _REPORT)
     if rep.get("delta_against") and rep["delta_against"] not in names:
@@ -181,6 +193,8 @@ def train_command(exp: Experiment, arm: Arm, seed: int, minutes: float = 0.0) ->
         cmd += ["--param", f"{key}={value}"]
     if arm.ablation:
         cmd += ["--ablation", arm.ablation]
+    for spec in arm.mix:
+        cmd += ["--mix", spec]
     for key, value in sorted(arm.settings.items()):
         flag = key.replace("_", "-")
         if isinstance(value, bool):   # typer's --flag / --no-flag
@@ -204,22 +218,33 @@ def trained_steps(run_dir: Path) -> int:
         return 0
 
 
-def eval_command(exp: Experiment, arm: Arm, seed: int) -> list[str]:
+def eval_cards(exp: Experiment) -> list[tuple[str, Path, Path]]:
+    """(data folder, evaluations folder, report folder) per evaluation card: one card uses
+    ``eval/`` and ``report/``; a list of cards ``eval/<folder name>/`` and ``report/<folder name>/``."""
+    data = exp.evaluation.get("data") or exp.arms[0].data
+    if isinstance(data, str):
+        return [(data, exp.root / "eval", exp.root / "report")]
+    return [(d, exp.root / "eval" / Path(d).name, exp.root / "report" / Path(d).name) for d in data]
+
+
+def eval_command(exp: Experiment, arm: Arm, seed: int, card: tuple | None = None) -> list[str]:
     ev = exp.evaluation
+    data, evals, _ = card or eval_cards(exp)[0]
     occ = ",".join(f"{x:g}" for x in ev.get("occlusion", [])) or "0"
     cmd = _i2pbench() + ["eval", "--matcher", arm.matcher or arm.trainer,
                          "--checkpoint", str(arm.run_dir(exp.root, seed) / "model.pt"),
-                         "--data", ev.get("data", exp.arms[0].data), "--out", str(exp.root / "eval" / f"{arm.name}-s{seed}"),
+                         "--data", data, "--out", str(evals / f"{arm.name}-s{seed}"),
                          "--occlusion", occ, "--ransac-seeds", str(ev.get("ransac_seeds", 1)),
                          "--solver", ev.get("solver", "opencv"), "--split", ev.get("split", "test")]
     return cmd
 
 
-def report_command(exp: Experiment) -> list[str]:
-    cmd = _i2pbench() + ["report", "--overwrite", "--out", str(exp.root / "report")]
+def report_command(exp: Experiment, card: tuple | None = None) -> list[str]:
+    _, evals, report = card or eval_cards(exp)[0]
+    cmd = _i2pbench() + ["report", "--overwrite", "--out", str(report)]
     for arm in exp.arms:
         for seed in arm.seeds:
-            cmd += ["--results", f"{exp.root / 'eval' / f'{arm.name}-s{seed}'}:{arm.name}"]
+            cmd += ["--results", f"{evals / f'{arm.name}-s{seed}'}:{arm.name}"]
     if exp.report.get("delta_against"):
         cmd += ["--delta-against", exp.report["delta_against"]]
     return cmd
@@ -244,9 +269,10 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
     if dry_run:
         for a, s in jobs:
             echo(shlex.join(train_command(exp, a, s)))
-        for a, s in jobs:
-            echo(shlex.join(eval_command(exp, a, s)))
-        echo(shlex.join(report_command(exp)))
+        for card in eval_cards(exp):
+            for a, s in jobs:
+                echo(shlex.join(eval_command(exp, a, s, card)))
+            echo(shlex.join(report_command(exp, card)))
         return True
     running: list[tuple[subprocess.Popen, Arm, int]] = []
     pending = [(a, s) for a, s in jobs if (a.name, s) not in finished]
@@ -279,11 +305,8 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
     if out_of_time:
         echo(f"time budget spent; continue with the same command (`i2pbench experiment run {exp.source}`)")
         return False
-    for a, s in jobs:
-        cmd = eval_command(exp, a, s)
-        echo(shlex.join(cmd))
-        subprocess.run(cmd, check=True)
-    cmd = report_command(exp)
-    echo(shlex.join(cmd))
-    subprocess.run(cmd, check=True)
+    for card in eval_cards(exp):
+        for cmd in [eval_command(exp, a, s, card) for a, s in jobs] + [report_command(exp, card)]:
+            echo(shlex.join(cmd))
+            subprocess.run(cmd, check=True)
     return True

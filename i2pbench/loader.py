@@ -143,3 +143,66 @@ class PreparedPairs:
         if img.shape[:2] != (h, w):
             raise PairInputError(f"{self.folder / row[key]}: {what} is {img.shape[1]}x{img.shape[0]}, but pairs.jsonl "
                                  f"says image_size {w}x{h} for pair {row['pair_id']}")
+
+
+def parse_mix(spec: str) -> tuple[Path, float]:
+    """``FOLDER`` or ``FOLDER:WEIGHT`` (weight > 0, default 1) of a training mix."""
+    folder, _, weight = spec.rpartition(":") if ":" in spec else (spec, "", "1")
+    try:
+        w = float(weight)
+    except ValueError:
+        raise ValueError(f"mix {spec!r}: the weight after ':' must be a number") from None
+    if not (w > 0 and np.isfinite(w)):
+        raise ValueError(f"mix {spec!r}: the weight must be > 0")
+    return Path(folder), w
+
+
+class MixedTrainPairs:
+    """The train pairs of several prepared folders, drawn with sampling weights.
+
+    An epoch is a list of slots: source ``i`` (``n_i`` pairs, weight ``w_i``) gets ``k_i`` slots,
+    ``k_i / sum(k)`` = ``w_i / sum(w)``, with the total chosen so that every source has at least
+    one slot per pair (``k_i >= n_i``); slot ``j`` of source ``i`` is its pair ``j * n_i // k_i``.
+    So every pair of every source is seen each epoch, a heavier or smaller source's pairs more
+    often (each repetition gets its own augmentation: sample seeds follow the step). With one
+    source this is exactly its pairs in order.
+
+    Args:
+        sources: the folders' train splits (``PreparedPairs(folder, "train")``), none empty.
+        weights: one per source, > 0.
+    """
+
+    def __init__(self, sources: list[PreparedPairs], weights: list[float]):
+        if len(sources) != len(weights) or not sources:
+            raise ValueError("one weight per source, at least one source")
+        for src in sources:
+            if len(src) == 0:
+                raise ValueError(f"{src.folder}: no train pairs (see its summary.json)")
+        self.sources, self.weights = list(sources), [float(w) for w in weights]
+        total_w = sum(self.weights)
+        if len(sources) == 1:
+            self.slots = [len(sources[0])]
+        else:
+            total = max(int(np.ceil(len(s) * total_w / w)) for s, w in zip(sources, self.weights))
+            self.slots = [max(len(s), int(round(total * w / total_w))) for s, w in zip(sources, self.weights)]
+        self._starts = np.cumsum([0] + self.slots)
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def locate(self, slot: int) -> tuple[int, int]:
+        """(source index, pair index within it) of an epoch slot."""
+        if not 0 <= slot < len(self):
+            raise IndexError(f"slot {slot} outside 0..{len(self) - 1}")
+        i = int(np.searchsorted(self._starts, slot, side="right") - 1)
+        return i, (slot - int(self._starts[i])) * len(self.sources[i]) // self.slots[i]
+
+    def load(self, slot: int, color: bool = True) -> tuple[Pair, Target]:
+        i, j = self.locate(slot)
+        return self.sources[i].load(j, color)
+
+    def clouds(self):
+        """(source, row) of every train pair of every source, once (for calibrations)."""
+        for src in self.sources:
+            for row in src.rows:
+                yield src, row

@@ -20,10 +20,21 @@ from .files import atomic_write_text
 
 # published reference rows (mean over scenes, %), docs/protocol.md and the TeaMatch paper; shown only beside
 # entries whose headline is the mean over scenes
+# (the baselines' and Diff2I2P's rows: the TeaMatch paper's Tables 1 and 2, which take them from the
+# 2D3D-MATR paper and Diff2I2P's)
 REPORTED = {
-    "7scenes": [("2D3D-MATR (reported)", {"ir": 50.1, "fmr": 92.1, "rr": 75.8}),
+    "7scenes": [("FCGF-2D3D (reported)", {"ir": 22.8, "fmr": 78.8, "rr": 61.4}),
+                ("P2-Net (reported)", {"ir": 31.7, "fmr": 79.0, "rr": 65.7}),
+                ("Predator-2D3D (reported)", {"ir": 23.4, "fmr": 77.5, "rr": 48.5}),
+                ("2D3D-MATR (reported)", {"ir": 50.1, "fmr": 92.1, "rr": 75.8}),
+                ("Diff2I2P (reported)", {"ir": 53.2, "fmr": 92.2, "rr": 83.0}),
                 ("TeaMatch (reported)", {"ir": 54.6, "fmr": 92.9, "rr": 85.2, "pir": 86.9})],
-    "rgbdv2": [("2D3D-MATR (reported)", {"ir": 32.4, "fmr": 90.8, "rr": 56.4})],
+    "rgbdv2": [("FCGF-2D3D (reported)", {"pir": 20.1, "ir": 10.3, "fmr": 29.2, "rr": 32.5}),
+               ("P2-Net (reported)", {"pir": 30.4, "ir": 14.5, "fmr": 63.7, "rr": 41.7}),
+               ("Predator-2D3D (reported)", {"pir": 32.6, "ir": 15.8, "fmr": 68.1, "rr": 33.6}),
+               ("2D3D-MATR (reported)", {"ir": 32.4, "fmr": 90.8, "rr": 56.4}),
+               ("Diff2I2P (reported)", {"pir": 60.8, "ir": 36.9, "fmr": 77.1, "rr": 60.5}),
+               ("TeaMatch (reported)", {"pir": 61.3, "ir": 37.6, "fmr": 78.3, "rr": 63.1})],
 }
 
 
@@ -186,14 +197,15 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     # Table 9: efficiency
     rows = []
     for es in base.values():
-        size = _checkpoint_mb(es[0].summary["matcher"].get("checkpoint"))
+        ckpt = es[0].summary["matcher"].get("checkpoint")
         rows.append((_row_name(es[0]), [mos(es, "rr"), cell(es, lambda e: e.summary.get("matcher_time_s_median"), 1000.0),
-                                        size, cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0)], es[0].oracle))
+                                        _checkpoint_weights_m(ckpt), _checkpoint_mb(ckpt),
+                                        cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0)], es[0].oracle))
     save("table9_efficiency.tex", _table(f"Efficiency, {_tex_escape(proto_txt)}: RR (\\%), median matcher time per "
-                                         "pair (ms), model size (MB), peak memory (MB; CUDA peak on GPU, traced "
-                                         "Python/numpy heap on CPU).", "tab:efficiency",
-                                         ["RR", "Time", "Size", "Memory"], rows, ["max", "min", "min", "min"],
-                                         [1, 1, 1, 1], dagger))
+                                         "pair (ms), weights (millions of values in the checkpoint), model size "
+                                         "(MB), peak memory (MB; CUDA peak on GPU, traced Python/numpy heap on CPU).",
+                                         "tab:efficiency", ["RR", "Time", "Weights", "Size", "Memory"], rows,
+                                         ["max", "min", "", "min", "min"], [1, 1, 2, 1, 1], dagger))
     if delta_against is not None:
         save("table_delta.tex", delta_table(runs, methods, levels, delta_against, proto_txt, boot))
     if figures:
@@ -234,15 +246,43 @@ def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], 
     return "\n".join(lines) + "\n"
 
 
-def _checkpoint_mb(ckpt: str | None) -> float | None:
-    """A row's checkpoint size in MB: the path as recorded, else (a relative path such as
+def _checkpoint_file(ckpt: str | None) -> Path | None:
+    """A row's checkpoint: the path as recorded, else (a relative path such as
     ``checkpoints/x.pt`` read from another folder) the same path in the repository."""
     if not ckpt:
         return None
     for p in (Path(ckpt), Path(__file__).resolve().parents[1] / ckpt):
         if p.is_file():
-            return p.stat().st_size / 2**20
+            return p
     return None
+
+
+def _checkpoint_mb(ckpt: str | None) -> float | None:
+    """A row's checkpoint size in MB (None when the file is not found)."""
+    p = _checkpoint_file(ckpt)
+    return None if p is None else p.stat().st_size / 2**20
+
+
+def _checkpoint_weights_m(ckpt: str | None) -> float | None:
+    """Millions of floating-point values in a row's checkpoint state dict (its ``model``, or the
+    file itself when it is a bare state dict): the learned parameters plus the few fixed
+    buffers (KPConv kernel points, BatchNorm statistics). None when the file is not found or
+    not a checkpoint."""
+    import torch
+
+    from .files import load_torch_file
+
+    p = _checkpoint_file(ckpt)
+    if p is None:
+        return None
+    try:
+        ckpt_dict = load_torch_file(p)
+    except Exception:   # an unreadable row's file: the cell stays empty, the table is still written
+        return None
+    state = ckpt_dict.get("model", ckpt_dict) if isinstance(ckpt_dict, dict) else None
+    if not isinstance(state, dict):
+        return None
+    return sum(v.numel() for v in state.values() if torch.is_tensor(v) and v.is_floating_point()) / 1e6
 
 
 def _slug(text: str) -> str:

@@ -113,3 +113,31 @@ def test_ablation_star_runs_every_ablation_the_trainer_declares(tmp_path):
                'seeds = [1]\nmax_steps = 2\nablation = "*"\n')
     with pytest.raises(ExperimentError, match="declares no ablations"):
         load_experiment(f)
+
+
+def test_mix_and_several_evaluation_cards_reach_the_commands(tmp_path):
+    from i2pbench.experiment import eval_cards, eval_command, report_command
+
+    f = _write(tmp_path / "m.toml", 'name = "m"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "data/far"\n'
+               'seeds = [1]\nmax_steps = 2\nmix = ["data/synthetic-train:2", "data/other"]\n'
+               '[evaluation]\ndata = ["data/far", "data/7scenes-mini"]\n')
+    exp = load_experiment(f)
+    cmd = train_command(exp, exp.arms[0], 1)
+    assert cmd[cmd.index("--mix") + 1] == "data/synthetic-train:2" and cmd.count("--mix") == 2
+    cards = eval_cards(exp)
+    assert [c[0] for c in cards] == ["data/far", "data/7scenes-mini"]
+    for data, evals, report in cards:
+        ev = eval_command(exp, exp.arms[0], 1, (data, evals, report))
+        assert ev[ev.index("--data") + 1] == data and ev[ev.index("--out") + 1] == str(evals / "a-s1")
+        assert evals.name == Path(data).name and report.name == Path(data).name
+        rep = report_command(exp, (data, evals, report))
+        assert rep[rep.index("--out") + 1] == str(report) and f"{evals / 'a-s1'}:a" in rep
+    # one card keeps the plain layout
+    one = load_experiment(_write(tmp_path / "o.toml", 'name = "o"\n[[arm]]\nname = "a"\ntrainer = "teacher"\n'
+                                 'data = "d"\nseeds = [1]\nmax_steps = 2\n'))
+    assert eval_cards(one) == [("d", one.root / "eval", one.root / "report")]
+    for bad, message in (('mix = "data/x"', "must be a list"),
+                         ('[evaluation]\ndata = ["a/x", "b/x"]', "distinct names")):
+        text = 'name = "b"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\nseeds = [1]\nmax_steps = 2\n'
+        with pytest.raises(ExperimentError, match=message):
+            load_experiment(_write(tmp_path / "bad.toml", text + bad + "\n"))

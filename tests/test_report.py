@@ -173,3 +173,21 @@ def test_seed_runs_give_mean_and_std_and_the_delta_table_recovers_a_known_differ
     assert m and float(m.group(2)) <= 0 <= float(m.group(3))
     with pytest.raises(ReportError, match="delta-against 'C'"):
         write_report(results, tmp_path / "bad", figures=False, delta_against="C")
+
+
+def test_table9_weights_count_the_floating_values_of_the_checkpoint(tmp_path):
+    import torch
+
+    from i2pbench.report import _checkpoint_weights_m
+
+    full = tmp_path / "full.pt"
+    torch.save({"model": {"w": torch.zeros(3000), "b": torch.zeros(500, dtype=torch.float16),
+                          "steps": torch.tensor(7)}, "config": {}}, full)
+    bare = tmp_path / "bare.pt"
+    torch.save({"w": torch.zeros(2000)}, bare)
+    listed = tmp_path / "list.pt"
+    torch.save([torch.zeros(5)], listed)
+    assert _checkpoint_weights_m(str(full)) == 3500 / 1e6          # the integer counter is not a weight
+    assert _checkpoint_weights_m(str(bare)) == 2000 / 1e6
+    assert _checkpoint_weights_m(str(listed)) is None
+    assert _checkpoint_weights_m(str(tmp_path / "absent.pt")) is None and _checkpoint_weights_m(None) is None

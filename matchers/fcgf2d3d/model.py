@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from i2pbench_matchers.matr.image_backbone import ImageBackbone
+from i2pbench_matchers.matr.image_branches import build_image_branch, check_image_branch
 from i2pbench_matchers.matr.model import ModelConfigIO
 from i2pbench_matchers.matr.point_backbone import PointBackbone
 
@@ -54,6 +54,10 @@ class DenseConfig(ModelConfigIO):
     pixel_stride: int = 2                # matching compares the pixels of this grid of the model image
     num_correspondences: int = 5000      # mutual nearest neighbours kept, highest cosine first (0 = all)
     default_neighbor_limits: tuple = (49, 42, 39, 39)
+    image_branch: str = "resnet-fpn"     # or a pretrained one (i2pbench_matchers.matr.image_branches)
+
+    def __post_init__(self):
+        check_image_branch(self.image_branch)
 
 
 PRESETS = {
@@ -82,7 +86,7 @@ class DenseDescriptorNet(nn.Module):
     def __init__(self, cfg: DenseConfig):
         super().__init__()
         self.cfg = cfg
-        self.img_backbone = ImageBackbone(1, cfg.descriptor_dim, cfg.image_init_dim)
+        self.img_backbone = build_image_branch(cfg.image_branch, cfg.descriptor_dim, cfg.image_init_dim)
         self.pcd_backbone = PointBackbone(1, cfg.descriptor_dim, cfg.point_init_dim, cfg.kernel_size,
                                           cfg.base_radius_m, cfg.base_sigma_m)
         self.channels_last = False

@@ -94,6 +94,44 @@ def photometric_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: floa
     return np.clip(np.round(x * 255.0), 0, 255).astype(np.uint8)
 
 
+def view_jitter(rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, cam_from_cloud: np.ndarray,
+                rng: np.random.Generator, rotate_deg: float = 0.0, zoom: float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray, Intrinsics, np.ndarray]:
+    """Geometric augmentation of the query view (not in the reference; off by default).
+
+    The camera turns about its optical axis by U(-rotate_deg, rotate_deg) degrees and zooms by
+    U(1, 1 + zoom) (focal lengths scaled, principal point kept: a centred crop). The colour
+    (bilinear) and depth (nearest) images are warped by the homography K' R K^-1, which is exact
+    for a pinhole camera (depth values are unchanged: the rotation keeps z); the ground truth
+    becomes R cam_from_cloud with intrinsics K'. Pixels from outside the original frame are black
+    with depth 0 (no ground truth). No draw when both are 0.
+
+    Args:
+        rgb: (H, W, 3) uint8. depth: (H, W) metres, 0 invalid. cam_from_cloud: (4, 4).
+    Returns:
+        (rgb, depth, intrinsics, cam_from_cloud) of the new view, same sizes.
+    """
+    if rotate_deg == 0 and zoom == 0:
+        return rgb, depth, intrinsics, cam_from_cloud
+    theta = np.deg2rad(rng.uniform(-rotate_deg, rotate_deg))
+    s = rng.uniform(1.0, 1.0 + zoom)
+    c, si = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+    k = intrinsics.matrix
+    k_new = k.copy()
+    k_new[0, 0] *= s
+    k_new[1, 1] *= s
+    warp = k_new @ rot @ np.linalg.inv(k)
+    h, w = depth.shape
+    out_rgb = cv2.warpPerspective(rgb, warp, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    out_depth = cv2.warpPerspective(np.asarray(depth, np.float32), warp, (w, h), flags=cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT)
+    t = np.eye(4)
+    t[:3, :3] = rot
+    intr = Intrinsics(k_new[0, 0], k_new[1, 1], intrinsics.cx, intrinsics.cy, intrinsics.width, intrinsics.height)
+    return out_rgb, out_depth, intr, t @ np.asarray(cam_from_cloud, np.float64)
+
+
 def augment(points: np.ndarray, cam_from_cloud: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Augmented points (N, 3) float32 and the updated ground truth T_gt aug^-1, then uniform noise
     U(-2.5 mm, 2.5 mm) per coordinate (docs/protocol.md section 3)."""

@@ -12,6 +12,8 @@
   the same 20x20 full-resolution pixels and patch indices equal the harness's; fixture widths;
   at most 8,000 points in training and at test (the matcher subsamples, seeded per pair, so
   that train and test clouds have the same density for KPConv).
+- ``cpu-xfeat``: ``cpu`` with XFeat's pretrained image trunk (frozen) and a trainable adapter in
+  place of the from-scratch ResNet-FPN (:mod:`.image_branches`); everything else unchanged.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .fusion import CrossModalFusionModule
-from .image_backbone import FeaturePyramid, ImageBackbone
+from .image_backbone import FeaturePyramid
+from .image_branches import build_image_branch, check_image_branch
 from .point_backbone import PointBackbone
 
 
@@ -38,8 +41,13 @@ class ModelConfigIO:
         return InputConfig(image_hw=tuple(self.image_hw), grid_hw=tuple(self.grid_hw), num_stages=self.num_stages,
                            base_voxel_m=self.base_voxel_m, base_radius_m=self.base_radius_m)
 
+    # fields added after checkpoints were shipped: stored only when not at this value, so older
+    # checkpoints and runs (which predate the field and mean this value) compare equal
+    OMIT_AT_DEFAULT = {"image_branch": "resnet-fpn"}
+
     def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()
+                if self.OMIT_AT_DEFAULT.get(k, object()) != v}
 
     @classmethod
     def from_dict(cls, d: dict):
@@ -80,6 +88,10 @@ class MATRConfig(ModelConfigIO):
     # i2pbench_matchers.matr.pyramid.calibrate_neighbor_limits over the 7scenes-mini train clouds; overridable
     # per run with --param neighbor_limits=a,b,c,d
     default_neighbor_limits: tuple = (49, 42, 39, 39)
+    image_branch: str = "resnet-fpn"    # see .image_branches (``xfeat``: pretrained, frozen)
+
+    def __post_init__(self):
+        check_image_branch(self.image_branch)
 
 
 _SMALL = dict(image_init_dim=32, image_out_dim=32, point_init_dim=32, point_out_dim=32, hidden_dim=64)
@@ -88,6 +100,8 @@ PRESETS = {
     "paper-rgbdv2": MATRConfig(coarse_k=5, coarse_threshold=0.85, fine_k=2),
     "fixture": MATRConfig(**_SMALL),
     "cpu": MATRConfig(**_SMALL, image_hw=(240, 320), max_points_train=8000, max_points_test=8000),
+    "cpu-xfeat": MATRConfig(**_SMALL, image_hw=(240, 320), max_points_train=8000, max_points_test=8000,
+                            image_branch="xfeat"),
 }
 
 
@@ -104,7 +118,7 @@ class MATR(nn.Module):
     def __init__(self, cfg: MATRConfig = PRESETS["paper"]):
         super().__init__()
         self.cfg = cfg
-        self.img_backbone = ImageBackbone(1, cfg.image_out_dim, cfg.image_init_dim)
+        self.img_backbone = build_image_branch(cfg.image_branch, cfg.image_out_dim, cfg.image_init_dim)
         self.pcd_backbone = PointBackbone(1, cfg.point_out_dim, cfg.point_init_dim, cfg.kernel_size,
                                           cfg.base_radius_m, cfg.base_sigma_m)
         self.transformer = CrossModalFusionModule(4 * cfg.image_init_dim, 16 * cfg.point_init_dim, cfg.hidden_dim,

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from i2pbench.loader import PreparedPairs, random_subset, stable_seed
+from i2pbench.loader import MixedTrainPairs, PreparedPairs, occlude, parse_mix, random_subset, stable_seed
 from i2pbench.params import cast_fields, unknown_name_error
 
-from .inputs import build_input, photometric_jitter
+from .image_branches import load_pretrained_weights
+from .inputs import build_input, photometric_jitter, view_jitter
 from .losses import LossConfig, teacher_loss
 from .model import MATR, preset
 from .pyramid import calibrate_neighbor_limits
@@ -41,9 +42,15 @@ class SampleConfig:
 
     ``photometric``: strength of the photometric jitter of the query image
     (:func:`.inputs.photometric_jitter`; 0 = none, the reference; 1 = its documented ranges).
+    ``rotate_deg`` / ``zoom``: the query view's geometric jitter (:func:`.inputs.view_jitter`);
+    ``occlusion``: the cloud loses the points within 15 cm of random points, a ratio U(0, o) of
+    them (the harness's occlusion, :func:`i2pbench.loader.occlude`), after the subsample.
     """
 
     photometric: float = 0.0
+    rotate_deg: float = 0.0     # in-plane rotation of the query camera, U(-r, r) degrees (.inputs.view_jitter)
+    zoom: float = 0.0           # query zoom U(1, 1 + z), a centred crop (.inputs.view_jitter)
+    occlusion: float = 0.0      # occlude the cloud as the benchmark's sweep does, ratio U(0, o) (i2pbench.loader.occlude)
 
 
 class TeacherTask:
@@ -52,7 +59,9 @@ class TeacherTask:
     Params (``--param k=v``): any MATRConfig field (e.g. ``max_points_train=6000``), any
     LossConfig field (e.g. ``coarse_negative_rule=fixed``) and any SampleConfig field (e.g.
     ``photometric=1``); ``init`` (``--init``) starts a fresh run from a checkpoint's weights and
-    neighbour limits.
+    neighbour limits; ``mix`` (``--mix FOLDER[:WEIGHT]``, a list) adds prepared folders whose
+    train pairs are drawn together with ``data``'s (weight 1), see
+    :class:`i2pbench.loader.MixedTrainPairs`; validation stays on ``data``.
     """
 
     name = "teacher"
@@ -68,35 +77,51 @@ class TeacherTask:
         self.preset_name = preset_name
         params = dict(params or {})
         self.init = params.pop("init", None)   # start from this checkpoint's weights (fresh runs)
+        # more prepared folders whose train pairs are drawn with this one's ("FOLDER[:WEIGHT]"; its weight is 1)
+        mix = params.pop("mix", None) or []
+        self.mix = [parse_mix(spec) for spec in ([mix] if isinstance(mix, str) else mix)]
         cfg = self.preset_config(preset_name)
         loss = self.loss_config_cls()
         sample_cfg = SampleConfig()
         mfields, lfields, sfields = set(asdict(cfg)), set(asdict(loss)), set(asdict(sample_cfg))
         for name in params:
             if name not in mfields | lfields | sfields:
-                raise unknown_name_error(name, mfields | lfields | sfields | {"init"}, f"trainer {self.name!r}")
+                raise unknown_name_error(name, mfields | lfields | sfields | {"init", "mix"}, f"trainer {self.name!r}")
         pick = lambda names: {k: v for k, v in params.items() if k in names}  # noqa: E731
         self.cfg = cast_fields(cfg, pick(mfields))
         self.loss_cfg = cast_fields(loss, pick(lfields))
         self.sample_cfg = cast_fields(sample_cfg, pick(sfields))
-        if not (0.0 <= self.sample_cfg.photometric <= 4.0):
-            raise ValueError(f"photometric must be in [0, 4], got {self.sample_cfg.photometric}")
+        for name, hi in (("photometric", 4.0), ("rotate_deg", 180.0), ("zoom", 1.0), ("occlusion", 0.9)):
+            value = getattr(self.sample_cfg, name)
+            if not (0.0 <= value <= hi):
+                raise ValueError(f"{name} must be in [0, {hi:g}], got {value}")
         self.train_pairs = PreparedPairs(self.data, "train")
         if len(self.train_pairs) == 0:
             raise ValueError(f"{self.data}: no train pairs (see its summary.json)")
+        if self.mix:
+            sources = [self.train_pairs] + [PreparedPairs(folder, "train") for folder, _ in self.mix]
+            self.train_pairs = MixedTrainPairs(sources, [1.0] + [w for _, w in self.mix])
         self.input_cfg = self.cfg.input_config()
         self.neighbor_limits: list[int] | None = None
 
     @staticmethod
     def default_settings(preset_name: str) -> dict:
-        return dict(SETTINGS.get(preset_name, SETTINGS["paper"]))
+        # a preset's family is its first word: cpu-xfeat trains with the cpu settings
+        return dict(SETTINGS.get(preset_name.split("-")[0], SETTINGS["paper"]))
 
     def config(self) -> dict:
+        first = self.train_pairs.sources[0] if self.mix else self.train_pairs
         cfg = {"preset": self.preset_name, "model": self.cfg.to_dict(), "loss": asdict(self.loss_cfg),
-               "data": str(self.data.resolve()), "train_pairs": len(self.train_pairs),
-               "protocol": self.train_pairs.protocol.name, "init": self.init}
+               "data": str(self.data.resolve()), "train_pairs": len(first),
+               "protocol": first.protocol.name, "init": self.init}
+        if self.mix:  # only when set: runs from before the option still resume
+            cfg["mix"] = [{"data": str(src.folder.resolve()), "weight": w, "train_pairs": len(src),
+                           "protocol": src.protocol.name}
+                          for src, w in zip(self.train_pairs.sources[1:], self.train_pairs.weights[1:])]
         if self.sample_cfg != SampleConfig():  # only when set: runs from before the option still resume
-            cfg["sample"] = asdict(self.sample_cfg)
+            # photometric (the first option) always, the later ones when set: older runs compare equal
+            default = asdict(SampleConfig())
+            cfg["sample"] = {k: v for k, v in asdict(self.sample_cfg).items() if k == "photometric" or v != default[k]}
         return cfg
 
     def _init_checkpoint(self):
@@ -118,7 +143,9 @@ class TeacherTask:
         return self.matcher_cls.from_model(model, self.neighbor_limits)
 
     def initialize(self, model) -> None:
-        """Called once for a fresh run (not on resume): load the ``init`` weights."""
+        """Called once for a fresh run (not on resume): a pretrained image branch's weights, then
+        the ``init`` weights (which replace them)."""
+        load_pretrained_weights(model)
         if self.init:
             target = getattr(model, "teacher", model)
             target.load_state_dict(self._init_checkpoint()[0].state_dict(), strict=True)
@@ -129,9 +156,11 @@ class TeacherTask:
             if limits:
                 return {"neighbor_limits": [int(v) for v in limits]}
         def clouds():
-            for i, row in enumerate(self.train_pairs.rows):
-                yield random_subset(self.train_pairs.points(row), self.cfg.max_points_train,
-                                    stable_seed("calibrate", row["pair_id"]))
+            sources = self.train_pairs.sources if self.mix else [self.train_pairs]
+            for src in sources:
+                for row in src.rows:
+                    yield random_subset(src.points(row), self.cfg.max_points_train,
+                                        stable_seed("calibrate", row["pair_id"]))
         limits = calibrate_neighbor_limits(clouds(), self.cfg.num_stages, self.cfg.base_voxel_m, self.cfg.base_radius_m)
         return {"neighbor_limits": limits}
 
@@ -148,9 +177,14 @@ class TeacherTask:
         rng = np.random.default_rng(seed)
         pair, target = self.train_pairs.load(index)
         pts = random_subset(pair.points, self.cfg.max_points_train, rng)
-        image = photometric_jitter(pair.image, rng, self.sample_cfg.photometric)  # no draw when 0
-        inp = build_input(image, pts, pair.intrinsics, self.input_cfg, self.neighbor_limits, depth=target.depth,
-                          cam_from_cloud=target.cam_from_cloud, rng=rng)
+        sc = self.sample_cfg
+        image = photometric_jitter(pair.image, rng, sc.photometric)  # no draw when 0 (as below)
+        image, depth, intr, cam_from_cloud = view_jitter(image, target.depth, pair.intrinsics, target.cam_from_cloud,
+                                                         rng, sc.rotate_deg, sc.zoom)
+        if sc.occlusion > 0:
+            pts = occlude(pts, rng.uniform(0.0, sc.occlusion), int(rng.integers(2**31)))
+        inp = build_input(image, pts, intr, self.input_cfg, self.neighbor_limits, depth=depth,
+                          cam_from_cloud=cam_from_cloud, rng=rng)
         if len(inp.gt["pcd_corr"]) == 0:
             raise ValueError(f"{pair.pair_id}: no ground-truth pixel-point pairs")
         batch = inp.to_torch()
