@@ -200,9 +200,3 @@ class MixedTrainPairs:
     def load(self, slot: int, color: bool = True) -> tuple[Pair, Target]:
         i, j = self.locate(slot)
         return self.sources[i].load(j, color)
-
-    def clouds(self):
-        """(source, row) of every train pair of every source, once (for calibrations)."""
-        for src in self.sources:
-            for row in src.rows:
-                yield src, row

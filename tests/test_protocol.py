@@ -116,3 +116,14 @@ def test_card_sections_are_typed_and_frozen():
     assert card.input.patch_grid == (24, 32) and card.evaluation.summary_key == "mean_over_scenes"
     with pytest.raises(AttributeError):
         card.pairs.overlap_threshold = 0.3
+
+
+def test_generalisation_cards_keep_their_test_views_away_from_training():
+    far = load_protocol("7scenes-far").split.frame_ranges[0]
+    assert far.scene == "redkitchen" and far.test[0] - far.train[1] >= 151 and far.val is None
+    train = load_protocol("synthetic-train")
+    unseen = load_protocol("synthetic-unseen")
+    test_only = [f"room{i:02d}" for i in range(train.synthetic.scenes - train.synthetic.test_scenes,
+                                                train.synthetic.scenes)]
+    assert list(unseen.dataset.scenes) == test_only == ["room14", "room15"]
+    assert unseen.synthetic == train.synthetic and unseen.pairs == train.pairs     # the same frames, the same rule

@@ -116,6 +116,25 @@ def test_dense_baseline_with_the_xfeat_branch_gives_the_documented_shapes():
     assert torch.allclose(grid, half["img_feats_f"], atol=1e-5)
 
 
+@pytest.mark.parametrize("package", ["p2net", "predator2d3d"])
+def test_every_dense_baseline_takes_the_xfeat_branch(package):
+    import importlib
+
+    mod = importlib.import_module(f"i2pbench_matchers.{package}.model")
+    cfg = replace(mod.PRESETS["cpu"], image_branch="xfeat")
+    net_cls = next(v for v in vars(mod).values() if isinstance(v, type) and issubclass(v, DenseDescriptorNet)
+                   and v is not DenseDescriptorNet)
+    torch.manual_seed(0)
+    model = net_cls(cfg).eval()
+    assert type(model.img_backbone).__name__ == "XFeatImageBranch"
+    inp, args = _tiny_input(cfg)
+    with torch.no_grad():
+        out = model(*args, 2)
+    h, w = inp.image.shape
+    assert out["img_feats_f"].shape == (h * w // 4, cfg.descriptor_dim)
+    assert out["pcd_feats_f"].shape == (len(inp.points[0]), cfg.descriptor_dim)
+
+
 def test_fcgf_with_the_xfeat_branch_overfits_one_batch(tiny_synthetic):
     terms, _ = overfit_one_batch(FCGFTask, tiny_synthetic[0] / "out", steps=25, params={"image_branch": "xfeat"})
     assert terms[-1]["loss"] < 0.7 * terms[0]["loss"]
