@@ -30,7 +30,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from i2pbench_matchers.matr.image_branches import build_image_branch, check_image_branch
-from i2pbench_matchers.matr.model import ModelConfigIO
+from i2pbench_matchers.matr.model import ModelConfigIO, choose_preset
 from i2pbench_matchers.matr.point_backbone import PointBackbone
 
 
@@ -60,17 +60,18 @@ class DenseConfig(ModelConfigIO):
         check_image_branch(self.image_branch)
 
 
+# the cpu preset of every dense baseline (FCGF-2D3D, P2-Net, Predator-2D3D): the teacher's cpu input
+# size and widths that keep the parameter count comparable to the teacher's cpu preset
+CPU_FIELDS = dict(image_init_dim=40, point_init_dim=32, descriptor_dim=64, image_hw=(240, 320),
+                  max_points_train=8000, max_points_test=8000)
 PRESETS = {
     "paper": DenseConfig(),
-    "cpu": DenseConfig(image_init_dim=40, point_init_dim=32, descriptor_dim=64, image_hw=(240, 320),
-                       max_points_train=8000, max_points_test=8000),
+    "cpu": DenseConfig(**CPU_FIELDS),
 }
 
 
 def preset(name: str) -> DenseConfig:
-    if name not in PRESETS:
-        raise KeyError(f"unknown fcgf-2d3d preset {name!r} (presets: {', '.join(PRESETS)})")
-    return PRESETS[name]
+    return choose_preset(PRESETS, name, "fcgf-2d3d")
 
 
 class DenseDescriptorNet(nn.Module):

@@ -105,10 +105,15 @@ PRESETS = {
 }
 
 
+def choose_preset(presets: dict, name: str, matcher: str):
+    """``presets[name]``, or a KeyError naming the matcher and its presets (every model's ``preset``)."""
+    if name not in presets:
+        raise KeyError(f"unknown {matcher} preset {name!r} (presets: {', '.join(presets)})")
+    return presets[name]
+
+
 def preset(name: str) -> MATRConfig:
-    if name not in PRESETS:
-        raise KeyError(f"unknown teacher preset {name!r} (presets: {', '.join(PRESETS)})")
-    return PRESETS[name]
+    return choose_preset(PRESETS, name, "teacher")
 
 
 class MATR(nn.Module):

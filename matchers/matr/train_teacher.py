@@ -95,12 +95,9 @@ class TeacherTask:
             value = getattr(self.sample_cfg, name)
             if not (0.0 <= value <= hi):
                 raise ValueError(f"{name} must be in [0, {hi:g}], got {value}")
-        self.train_pairs = PreparedPairs(self.data, "train")
-        if len(self.train_pairs) == 0:
-            raise ValueError(f"{self.data}: no train pairs (see its summary.json)")
-        if self.mix:
-            sources = [self.train_pairs] + [PreparedPairs(folder, "train") for folder, _ in self.mix]
-            self.train_pairs = MixedTrainPairs(sources, [1.0] + [w for _, w in self.mix])
+        # one source draws exactly its own pairs in order (MixedTrainPairs); refuses an empty one
+        sources = [PreparedPairs(folder, "train") for folder in [self.data] + [f for f, _ in self.mix]]
+        self.train_pairs = MixedTrainPairs(sources, [1.0] + [w for _, w in self.mix])
         self.input_cfg = self.cfg.input_config()
         self.neighbor_limits: list[int] | None = None
 
@@ -110,7 +107,7 @@ class TeacherTask:
         return dict(SETTINGS.get(preset_name.split("-")[0], SETTINGS["paper"]))
 
     def config(self) -> dict:
-        first = self.train_pairs.sources[0] if self.mix else self.train_pairs
+        first = self.train_pairs.sources[0]
         cfg = {"preset": self.preset_name, "model": self.cfg.to_dict(), "loss": asdict(self.loss_cfg),
                "data": str(self.data.resolve()), "train_pairs": len(first),
                "protocol": first.protocol.name, "init": self.init}
@@ -156,8 +153,7 @@ class TeacherTask:
             if limits:
                 return {"neighbor_limits": [int(v) for v in limits]}
         def clouds():
-            sources = self.train_pairs.sources if self.mix else [self.train_pairs]
-            for src in sources:
+            for src in self.train_pairs.sources:
                 for row in src.rows:
                     yield random_subset(src.points(row), self.cfg.max_points_train,
                                         stable_seed("calibrate", row["pair_id"]))

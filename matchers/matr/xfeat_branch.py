@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import io
 import os
 from pathlib import Path
 
@@ -123,10 +124,11 @@ def load_xfeat_trunk_state(path: str | Path | None = None) -> dict:
     """The trunk's state dict from xfeat.pt, after checking the file's sha256 and loading the
     whole file weights-only and strictly into XFeat's layout (trunk + heads)."""
     path = Path(path) if path is not None else xfeat_weights_path()
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    data = path.read_bytes()   # read once: the bytes checked are the bytes loaded
+    digest = hashlib.sha256(data).hexdigest()
     if digest != XFEAT_SHA256:
         raise ValueError(f"{path}: sha256 {digest} is not the recorded XFeat weights' ({XFEAT_SHA256})")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     if not isinstance(state, dict):
         raise ValueError(f"{path}: not a state dict")
     full = nn.Module()

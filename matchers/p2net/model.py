@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from i2pbench_matchers.fcgf2d3d.model import DenseConfig, DenseDescriptorNet
+from i2pbench_matchers.fcgf2d3d.model import CPU_FIELDS, DenseConfig, DenseDescriptorNet
+from i2pbench_matchers.matr.model import choose_preset
 
 
 @dataclass(frozen=True)
@@ -41,15 +42,12 @@ class P2NetConfig(DenseConfig):
 
 PRESETS = {
     "paper": P2NetConfig(),
-    "cpu": P2NetConfig(image_init_dim=40, point_init_dim=32, descriptor_dim=64, image_hw=(240, 320),
-                       max_points_train=8000, max_points_test=8000),
+    "cpu": P2NetConfig(**CPU_FIELDS),
 }
 
 
 def preset(name: str) -> P2NetConfig:
-    if name not in PRESETS:
-        raise KeyError(f"unknown p2-net preset {name!r} (presets: {', '.join(PRESETS)})")
-    return PRESETS[name]
+    return choose_preset(PRESETS, name, "p2-net")
 
 
 def _peakiness(x: torch.Tensor, local_mean: torch.Tensor, channel_dim: int) -> torch.Tensor:

@@ -32,8 +32,9 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from i2pbench_matchers.fcgf2d3d.model import DenseConfig, DenseDescriptorNet
+from i2pbench_matchers.fcgf2d3d.model import CPU_FIELDS, DenseConfig, DenseDescriptorNet
 from i2pbench_matchers.matr.fusion import CrossModalFusionModule
+from i2pbench_matchers.matr.model import choose_preset
 
 
 @dataclass(frozen=True)
@@ -49,15 +50,12 @@ class PredatorConfig(DenseConfig):
 
 PRESETS = {
     "paper": PredatorConfig(),
-    "cpu": PredatorConfig(image_init_dim=40, point_init_dim=32, descriptor_dim=64, image_hw=(240, 320),
-                          max_points_train=8000, max_points_test=8000, bottleneck_dim=64),
+    "cpu": PredatorConfig(**CPU_FIELDS, bottleneck_dim=64),
 }
 
 
 def preset(name: str) -> PredatorConfig:
-    if name not in PRESETS:
-        raise KeyError(f"unknown predator-2d3d preset {name!r} (presets: {', '.join(PRESETS)})")
-    return PRESETS[name]
+    return choose_preset(PRESETS, name, "predator-2d3d")
 
 
 class PredatorNet(DenseDescriptorNet):
