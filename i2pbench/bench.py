@@ -126,5 +126,5 @@ def bench_evaluation(run: Path, repeats: int, threads: int, console) -> dict:
     med_cold, med_warm = 1000 * statistics.median(cold), 1000 * statistics.median(warm)
     console.print(f"[bold]evaluation per pair ({cfg['matcher']['name']} predictions, {len(pairs)} pairs, "
                   f"{'with' if has_pir else 'without'} PIR, {threads} threads): median {med_warm:.1f} ms[/] with the "
-                  f"patch cache filled ({repeats} passes), {med_cold:.1f} ms on a run's first evaluation")
+                  f"patch cache filled ({repeats} passes), {med_cold:.1f} ms with an empty cache (the first evaluation on a benchmark)")
     return {"warm_ms": med_warm, "cold_ms": med_cold, "pairs": len(pairs)}

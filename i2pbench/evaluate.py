@@ -6,8 +6,9 @@ over pairs; ``mean`` is the one the card's ``evaluation.aggregate`` names) and `
 evaluation settings). ``<key>`` hashes the settings, so changing a RANSAC setting re-runs only this
 step. A pair with no prediction, a failed or unreadable prediction, or prepared files that disagree
 with their manifest row (``bad_input``) counts as IR = 0, not registered, with its status in
-``results.csv``. The patch ground truth behind PIR is cached per pair in ``RUN/cache/patch-gt/``
-(content-keyed), so only a run's first evaluation computes it.
+``results.csv``. The patch ground truth behind PIR is cached per pair in ``DATA/cache/patch-gt/``
+(content-keyed; the run's own ``cache/`` when the data folder is read-only), so it is computed once
+per benchmark and set of point nodes, not once per run.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import time
 from pathlib import Path
 
@@ -90,6 +92,20 @@ def patch_pairs_ground_truth(pair, target, nodes, protocol, cache_dir: Path | No
         except OSError:   # a read-only run folder: the value is the same, only the next evaluation pays again
             pass
     return pairs
+
+
+def patch_cache_dir(data: Path, run: Path) -> Path:
+    """Where evaluation keeps the patch ground truth: ``DATA/cache/patch-gt/`` beside the prepared
+    pairs, so every run on a benchmark whose matcher has the same point nodes (every teacher and
+    TeaMatch checkpoint, every occlusion seed once) reuses it; ``RUN/cache/patch-gt/`` when the
+    data folder is read-only. Safe to share: a file's name hashes everything it was computed from.
+    """
+    shared = data / "cache" / "patch-gt"
+    try:
+        shared.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return run / "cache" / "patch-gt"
+    return shared if os.access(shared, os.W_OK) else run / "cache" / "patch-gt"
 
 
 def patch_metrics(corr, pair, target, protocol, cache_dir: Path | None = None) -> dict:
@@ -228,7 +244,7 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
     inputs = inputs_fingerprint(run, pairs)
     if _up_to_date(out, inputs):
         return out   # nothing it reads changed: its files (and their times) are left alone
-    cache = run / "cache" / "patch-gt"   # shared by every evaluation of the run (the settings do not enter it)
+    cache = patch_cache_dir(Path(cfg["data"]), run)
     rows = []
     progress = progress_bar(show_progress)
     with progress:

@@ -209,15 +209,32 @@ def test_patch_cache_gives_the_computed_pir_and_is_keyed_by_content(tiny_synthet
     assert np.array_equal(patch_pairs_ground_truth(pair, target, nodes, pairs.protocol, cache), direct)
 
 
-def test_evaluate_fills_the_patch_cache_once_and_reevaluation_gives_the_same_rows(tiny_synthetic, tmp_path):
-    run = predict(tiny_synthetic[2].out, "oracle", tmp_path / "run", params={"patches": True, "outlier_ratio": 0.3},
+def test_evaluate_fills_the_benchmark_patch_cache_once_and_every_run_reads_it(tiny_synthetic, tmp_path):
+    import shutil
+
+    from i2pbench.evaluate import patch_cache_dir
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_synthetic[2].out, data)   # a cache of its own: other tests share the fixture
+    run = predict(data, "oracle", tmp_path / "run", params={"patches": True, "outlier_ratio": 0.3},
                   show_progress=False)
     a = _results(evaluate(run, show_progress=False))
-    cached = sorted((run / "cache" / "patch-gt").iterdir())
-    assert len(cached) == len(a)
+    shared = data / "cache" / "patch-gt"
+    cached = sorted(shared.iterdir())
+    assert len(cached) == len(a) and not (run / "cache").exists()
     b = _results(evaluate(run, ransac_seeds=2, show_progress=False))
-    assert sorted((run / "cache" / "patch-gt").iterdir()) == cached
+    assert sorted(shared.iterdir()) == cached
     assert (a["pir"] == b["pir"]).all() and (a["ir"] == b["ir"]).all() and a["pir"].between(0, 1).all()
+    # another run on the benchmark with the same point nodes computes nothing again
+    other = predict(data, "oracle", tmp_path / "other", params={"patches": True, "outlier_ratio": 0.6},
+                    show_progress=False)
+    c = _results(evaluate(other, show_progress=False))
+    assert sorted(shared.iterdir()) == cached and c["pir"].between(0, 1).all()
+    # a data folder that cannot hold the cache: the run's own folder does
+    blocked = tmp_path / "blocked"
+    blocked.mkdir()
+    (blocked / "cache").write_text("a file where the cache folder would go")
+    assert patch_cache_dir(blocked, run) == run / "cache" / "patch-gt"
 
 
 def test_report_quotes_the_evaluation_it_is_asked_for_after_eval_evaluate_eval(tiny_synthetic, tmp_path):
