@@ -43,3 +43,22 @@ def test_patch_ground_truth_matches_the_reference(fixture_arrays):
     assert np.array_equal(gt["level"], out["gt_img_node_corr_levels"])
     assert np.abs(gt["img_overlap"] - out["gt_img_node_corr_overlaps"]).max() < 1e-6
     assert np.abs(gt["pcd_overlap"] - out["gt_pcd_node_corr_overlaps"]).max() < 1e-6
+
+
+def test_nearest_per_group_keeps_the_nearest_support_and_the_first_listed_among_ties():
+    from i2pbench.patches import _nearest_per_group
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        n = int(rng.integers(1, 200))
+        q, g, s = rng.integers(0, 15, n), rng.integers(0, 4, n), rng.integers(0, 40, n)
+        d = rng.integers(0, 3, n).astype(float)   # few values: many ties
+        kq, ks, kg = _nearest_per_group(q, s, d, g)
+        expect = {}
+        for i in range(n):   # by definition: smallest distance, then the pair listed first
+            best = expect.get((q[i], g[i]))
+            if best is None or d[i] < d[best]:
+                expect[(q[i], g[i])] = i
+        keys = sorted(expect)
+        assert list(zip(kq, kg)) == keys
+        assert list(ks) == [s[expect[k]] for k in keys]
