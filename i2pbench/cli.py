@@ -857,6 +857,32 @@ def results_add_cmd(
         _fail(str(exc))
 
 
+@results_app.command("eval")
+def results_eval_cmd(
+    card: str = typer.Argument(..., help="a results/<card>/ folder whose page.toml names the rows, data and occlusion"),
+    row: list[str] = typer.Option([], "--row", help="evaluate only this row, even if it has results (repeatable)"),
+    root: Path = typer.Option(Path("results"), help="results folder"),
+    runs: Path = typer.Option(Path("runs/zoo"), help="run folders go to RUNS/<card>/<row>/ (predictions cached)"),
+    overwrite: bool = typer.Option(False, help="re-evaluate rows that already have results"),
+):
+    """Evaluate a page's zoo models on its benchmark (each row: its zoo matcher, the page's data and
+    occlusion levels) and add their results; rows that have results are kept unless named or --overwrite."""
+    from .report import ReportError
+    from .results import evaluate_page
+
+    card_dir = root / card
+    if Path(card).name != card or not card_dir.is_dir():
+        _fail(f"{card_dir}: no such results folder")
+    try:
+        done = evaluate_page(card_dir, runs, list(row) or None, overwrite,
+                             say=lambda m: console.print(escape(m), soft_wrap=True))
+    except (ReportError, OSError) as exc:
+        _fail(str(exc))
+    console.print(f"evaluated {len(done)} row(s) of {card_dir}" + (f": {', '.join(done)}" if done else
+                  " (every row has results; --row NAME or --overwrite to redo)")
+                  + "; `i2pbench results build` regenerates the pages")
+
+
 @results_app.command("build")
 def results_build_cmd(
     root: Path = typer.Option(Path("results"), help="committed results (ROOT/<card>/<row>/occlusion-*/)"),

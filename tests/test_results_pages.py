@@ -70,3 +70,48 @@ def test_a_readme_without_the_block_is_refused(tmp_path, text):
     (tmp_path / "R.md").write_text(text)
     with pytest.raises(ReportError, match="no generated results block"):
         update_readme(tmp_path / "R.md", [])
+
+
+def test_results_eval_makes_a_pages_rows_from_the_zoo_and_keeps_rows_that_have_results(tiny_synthetic, tmp_path):
+    """`i2pbench results eval CARD`: every row of the page evaluated with its zoo matcher on the
+    page's data, copied into results/; a second call keeps them; bad pages are refused before any
+    prediction."""
+    from conftest import REPO
+
+    from i2pbench.report import ReportError
+    from i2pbench.results import evaluate_page
+    from i2pbench.zoo import load_zoo
+
+    name = "teacher-cpu-synthetic-train-32k-lr"
+    zoo = {name: load_zoo(REPO / "checkpoints" / "zoo.toml")[name]}
+    card = tmp_path / "results" / "synthetic"
+    card.mkdir(parents=True)
+    data = tiny_synthetic[2].out
+    page = f'rows = ["{name}"]\ndata = "{data}"\nocclusion = []\n'   # level 0 only: one forward per pair
+    (card / "page.toml").write_text(page)
+    runs = tmp_path / "runs"
+    assert evaluate_page(card, runs, zoo=zoo, say=lambda m: None) == [name]
+    levels = sorted(p.name for p in (card / name).iterdir())
+    assert levels == ["occlusion-0.00"]
+    assert sorted(p.name for p in (runs / "synthetic" / name).iterdir()) == levels
+    assert evaluate_page(card, runs, zoo=zoo, say=lambda m: None) == []            # kept
+    assert evaluate_page(card, runs, only=[name], zoo=zoo, say=lambda m: None) == [name]  # named: redone
+    build_pages(card.parent, tmp_path / "reports", figures=False)
+    assert f"`{name}`" in (tmp_path / "reports" / "synthetic" / "README.md").read_text()
+
+    def refused(text, match, **kw):
+        (card / "page.toml").write_text(text)
+        with pytest.raises(ReportError, match=match):
+            evaluate_page(card, tmp_path / "runs-refused", zoo=zoo, say=lambda m: None, **kw)
+        assert not (tmp_path / "runs-refused").exists()
+
+    refused(f'rows = ["nobody", "{name}"]\ndata = "{data}"\n', "not zoo models")
+    refused(f'rows = ["{name}"]\n', "no `data`")
+    refused(f'rows = ["{name}"]\ndata = "{tmp_path}"\n', "not a prepared folder")
+    refused(f'rows = ["{name}"]\ndata = "{data}"\noccluson = [0.2]\n', "unknown key")
+    refused(page, "not among its rows", only=["other"])
+    refused(page.replace("[]", "[1.5]"), "must lie in")
+    (tmp_path / "results" / "7scenes-mini").mkdir()
+    (tmp_path / "results" / "7scenes-mini" / "page.toml").write_text(page)
+    with pytest.raises(ReportError, match="prepared with card 'synthetic'"):
+        evaluate_page(tmp_path / "results" / "7scenes-mini", tmp_path / "runs-refused", zoo=zoo, say=lambda m: None)
