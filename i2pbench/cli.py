@@ -603,7 +603,7 @@ def report_cmd(
     results: list[str] = typer.Option([], help="result folder (eval --out, run or eval folder), optionally DIR:LABEL; "
                                       "repeatable (default: every evaluated run under runs/, one report per data folder)"),
     out: Path = typer.Option(Path("reports/latest"), help="folder for the .tex tables and .png figures"),
-    reported: bool = typer.Option(False, help="add the published reference rows (7scenes / rgbdv2 protocols only)"),
+    reported: bool = typer.Option(False, help="add the published reference rows (7scenes, rgbdv2; the Kitchen column on the redkitchen-only cards)"),
     figures: bool = typer.Option(True, help="also draw the figures"),
     delta_against: Optional[str] = typer.Option(None, help="label of the baseline: table_delta.tex gives every other "
                                                 "method's IR / RR difference with bootstrap 95 % intervals"),

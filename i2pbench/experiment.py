@@ -29,6 +29,7 @@ how each trained model is evaluated, and the report that sets the arms side by s
 
     [report]
     delta_against = "teacher"        # optional: table_delta.tex against this arm
+    published = true                 # optional: the paper's rows beside (`report --reported`)
 
 Every step is a command of its own (``i2pbench train ... --resume``, ``i2pbench eval``,
 ``i2pbench report``), so a killed experiment continues where it stopped when run again: a
@@ -56,7 +57,7 @@ _ARM = {"name", "trainer", "data", "preset", "seeds", "max_steps", "init", "para
 _SETTINGS = {"lr", "batch", "precision", "threads", "workers", "val_pairs", "val_every", "checkpoint_every",
              "warmup_steps", "epochs", "snapshot_every", "scratch"}
 _EVAL = {"data", "occlusion", "ransac_seeds", "solver", "split"}
-_REPORT = {"delta_against"}
+_REPORT = {"delta_against", "published"}
 
 
 class ExperimentError(ValueError):
@@ -158,6 +159,8 @@ def load_experiment(path: str | Path) -> Experiment:
         raise ExperimentError(f"{path}: [evaluation] data must be a folder or a list of folders with distinct names")
     rep = data.get("report", {})
     _check_keys(f"{path} [report]", rep, _REPORT)
+    if not isinstance(rep.get("published", False), bool):
+        raise ExperimentError(f"{path}: [report] published must be true or false")
     if rep.get("delta_against") and rep["delta_against"] not in names:
         raise ExperimentError(f"{path}: [report] delta_against {rep['delta_against']!r} is not an arm ({', '.join(names)})")
     return Experiment(data["name"], data.get("description", ""), arms, ev, rep, path)
@@ -247,6 +250,8 @@ def report_command(exp: Experiment, card: tuple | None = None) -> list[str]:
             cmd += ["--results", f"{evals / f'{arm.name}-s{seed}'}:{arm.name}"]
     if exp.report.get("delta_against"):
         cmd += ["--delta-against", exp.report["delta_against"]]
+    if exp.report.get("published"):
+        cmd += ["--reported"]
     return cmd
 
 

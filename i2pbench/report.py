@@ -36,6 +36,13 @@ REPORTED = {
                ("Diff2I2P (reported)", {"pir": 60.8, "ir": 36.9, "fmr": 77.1, "rr": 60.5}),
                ("TeaMatch (reported)", {"pir": 61.3, "ir": 37.6, "fmr": 78.3, "rr": 63.1})],
 }
+# the Kitchen column of the same 7-Scenes table (IR, FMR, RR on the official redkitchen test sequences
+# 3, 4, 6, 12, 14): the nearest published figures for the cards drawn from redkitchen frames alone, whose
+# own test views are other frames of that kitchen
+_KITCHEN = [("FCGF-2D3D", 22.5, 87.7, 79.0), ("P2-Net", 32.8, 92.2, 85.2), ("Predator-2D3D", 22.2, 80.6, 62.6),
+            ("2D3D-MATR", 52.5, 95.9, 86.1), ("Diff2I2P", 54.2, 96.2, 90.2), ("TeaMatch", 55.1, 96.7, 92.2)]
+for _card in ("7scenes-mini", "7scenes-mini-q5", "7scenes-far"):
+    REPORTED[_card] = [(f"{m} (reported, Kitchen)", {"ir": ir, "fmr": fmr, "rr": rr}) for m, ir, fmr, rr in _KITCHEN]
 
 
 def _centre(v):
@@ -132,8 +139,11 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
            if any(len(v) > 1 for v in runs.values()) else []))
     written = []
     proto_txt = f"protocol {proto['name']} v{proto['version']}"
-    # published rows are means over scenes: beside a mean-over-pairs headline they would mislead
-    rep = REPORTED.get(proto["name"], []) if reported and entries[0].aggregate == "mean-over-scenes" else []
+    # published rows are means over scenes: beside a mean-over-pairs headline they would mislead, unless
+    # the card has one scene (then both means are the same)
+    one_scene = len({s for e in entries for s in e.summary.get("per_scene", {})}) == 1
+    rep = REPORTED.get(proto["name"], []) if reported and (entries[0].aggregate == "mean-over-scenes"
+                                                           or one_scene) else []
 
     def save(name: str, text: str):
         path = out / name

@@ -41,6 +41,7 @@ def test_bad_files_are_refused_with_the_reason(tmp_path):
         base + '[[arm]]\nname = "b"\ntrainer = "teamatch"\ndata = "d"\nseeds = [1]\nmax_steps = 1\ninit = "arm:c"\n':
             "must name an earlier arm",
         base + '[report]\ndelta_against = "zzz"\n': "is not an arm",
+        base + '[report]\npublished = "yes"\n': "published must be true or false",
         base.replace('name = "x"', 'name = "../x"'): "plain folder name",
         base + "[arm.settings]\nthreds = 1\n": "did you mean threads",
     }
@@ -120,7 +121,7 @@ def test_mix_and_several_evaluation_cards_reach_the_commands(tmp_path):
 
     f = _write(tmp_path / "m.toml", 'name = "m"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "data/far"\n'
                'seeds = [1]\nmax_steps = 2\nmix = ["data/synthetic-train:2", "data/other"]\n'
-               '[evaluation]\ndata = ["data/far", "data/7scenes-mini"]\n')
+               '[evaluation]\ndata = ["data/far", "data/7scenes-mini"]\n[report]\npublished = true\n')
     exp = load_experiment(f)
     cmd = train_command(exp, exp.arms[0], 1)
     assert cmd[cmd.index("--mix") + 1] == "data/synthetic-train:2" and cmd.count("--mix") == 2
@@ -131,7 +132,7 @@ def test_mix_and_several_evaluation_cards_reach_the_commands(tmp_path):
         assert ev[ev.index("--data") + 1] == data and ev[ev.index("--out") + 1] == str(evals / "a-s1")
         assert evals.name == Path(data).name and report.name == Path(data).name
         rep = report_command(exp, (data, evals, report))
-        assert rep[rep.index("--out") + 1] == str(report) and f"{evals / 'a-s1'}:a" in rep
+        assert rep[rep.index("--out") + 1] == str(report) and f"{evals / 'a-s1'}:a" in rep and "--reported" in rep
     # one card keeps the plain layout
     one = load_experiment(_write(tmp_path / "o.toml", 'name = "o"\n[[arm]]\nname = "a"\ntrainer = "teacher"\n'
                                  'data = "d"\nseeds = [1]\nmax_steps = 2\n'))

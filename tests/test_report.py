@@ -191,3 +191,20 @@ def test_table9_weights_count_the_floating_values_of_the_checkpoint(tmp_path):
     assert _checkpoint_weights_m(str(bare)) == 2000 / 1e6
     assert _checkpoint_weights_m(str(listed)) is None
     assert _checkpoint_weights_m(str(tmp_path / "absent.pt")) is None and _checkpoint_weights_m(None) is None
+
+
+def test_published_rows_beside_a_one_scene_card_are_the_papers_kitchen_column(two_runs, tmp_path, monkeypatch):
+    """The redkitchen-only cards get the seed paper's Table 1 Kitchen column, marked as published;
+    a one-scene card shows them beside its mean over pairs (the same as its mean over scenes)."""
+    from i2pbench import report
+
+    kitchen = {name: vals for name, vals in report.REPORTED["7scenes-mini"]}
+    assert report.REPORTED["7scenes-far"] == report.REPORTED["7scenes-mini"]
+    assert kitchen["2D3D-MATR (reported, Kitchen)"] == {"ir": 52.5, "fmr": 95.9, "rr": 86.1}
+    assert kitchen["FCGF-2D3D (reported, Kitchen)"]["rr"] == 79.0 and len(kitchen) == 6
+    monkeypatch.setitem(report.REPORTED, "synthetic", report.REPORTED["7scenes-mini"])   # the tiny card: one room
+    write_report([(two_runs / "exact", None)], tmp_path / "with", reported=True, figures=False)
+    t2 = (tmp_path / "with" / "table2_summary.tex").read_text()
+    assert "P2-Net (reported, Kitchen)" in t2 and "85.2" in t2
+    write_report([(two_runs / "exact", None)], tmp_path / "without", figures=False)
+    assert "reported" not in (tmp_path / "without" / "table2_summary.tex").read_text()
