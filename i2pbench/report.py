@@ -210,12 +210,17 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
         ckpt = es[0].summary["matcher"].get("checkpoint")
         rows.append((_row_name(es[0]), [mos(es, "rr"), cell(es, lambda e: e.summary.get("matcher_time_s_median"), 1000.0),
                                         _checkpoint_weights_m(ckpt), _checkpoint_mb(ckpt),
-                                        cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0)], es[0].oracle))
+                                        cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0),
+                                        cell(es, lambda e: _training_hours(e.summary["matcher"].get("checkpoint")),
+                                             1.0)],
+                     es[0].oracle))
     save("table9_efficiency.tex", _table(f"Efficiency, {_tex_escape(proto_txt)}: RR (\\%), median matcher time per "
                                          "pair (ms), weights (millions of values in the checkpoint), model size "
-                                         "(MB), peak memory (MB; CUDA peak on GPU, traced Python/numpy heap on CPU).",
-                                         "tab:efficiency", ["RR", "Time", "Weights", "Size", "Memory"], rows,
-                                         ["max", "min", "", "min", "min"], [1, 1, 2, 1, 1], dagger))
+                                         "(MB), peak memory (MB; CUDA peak on GPU, traced Python/numpy heap on CPU), "
+                                         "training (summed step time of the checkpoint's whole training chain, "
+                                         "hours).",
+                                         "tab:efficiency", ["RR", "Time", "Weights", "Size", "Memory", "Train (h)"],
+                                         rows, ["max", "min", "", "min", "min", ""], [1, 1, 2, 1, 1, 2], dagger))
     if delta_against is not None:
         save("table_delta.tex", delta_table(runs, methods, levels, delta_against, proto_txt, boot))
     if figures:
@@ -264,6 +269,41 @@ def _checkpoint_file(ckpt: str | None) -> Path | None:
     for p in (Path(ckpt), Path(__file__).resolve().parents[1] / ckpt):
         if p.is_file():
             return p
+    return None
+
+
+def _training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
+    """Summed training step time in hours of a row's checkpoint, its whole chain: a trainer's
+    ``model.pt`` reads the ``train_log.csv`` beside it and adds the run it was started from
+    (``run.json``'s ``init``); a zoo file (``checkpoints/zoo.toml``) gives its recorded
+    ``cpu_hours``. None when neither says (a file from elsewhere)."""
+    import csv
+    import json
+
+    from .zoo import ZooError, load_zoo
+
+    p = _checkpoint_file(ckpt)
+    if p is None or _depth > 8:
+        return None
+    log, run = p.parent / "train_log.csv", p.parent / "run.json"
+    if p.name == "model.pt" and log.is_file():
+        try:
+            with log.open(newline="") as f:
+                hours = sum(float(r["time_s"]) for r in csv.DictReader(f)) / 3600
+            init = json.loads(run.read_text())["config"].get("init") if run.is_file() else None
+        except (OSError, KeyError, ValueError, TypeError):
+            return None
+        if init:
+            before = _training_hours(init, _depth + 1)
+            return None if before is None else hours + before
+        return hours
+    try:
+        zoo = load_zoo()
+    except (ZooError, OSError):
+        return None
+    for e in zoo.values():
+        if e.path.is_file() and e.path.resolve() == p.resolve():
+            return e.cpu_hours
     return None
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import tomllib
 
 from .files import atomic_write_text
-from .report import Entry, ReportError, find_entries, run_evaluation, write_report
+from .report import Entry, ReportError, _training_hours, find_entries, run_evaluation, write_report
 
 RESULTS_ROOT = Path("results")
 REPORTS_ROOT = Path("reports")
@@ -177,9 +177,10 @@ def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[
                      "--" if m.get("rre_deg") is None else f"{m['rre_deg']:.2f}",
                      "--" if m.get("rte_m") is None else f"{100 * m['rte_m']:.1f}",
                      f"{1000 * e.summary.get('matcher_time_s_median', float('nan')):.0f}",
+                     "--" if (h := _training_hours(ck)) is None else f"{h:.2f}",
                      Path(ck).name if ck else "--"])
     lines += _md_table(["row", "matcher", "PIR", "IR", "FMR", "RR", "RRE (deg)", "RTE (cm)", "time/pair (ms)",
-                        "checkpoint"], rows)
+                        "training (h)", "checkpoint"], rows)
     if len(levels) > 1:
         for key, what in (("ir", "Inlier ratio"), ("rr", "Registration recall")):
             lines += ["", f"## {what} under occlusion", ""]
@@ -192,7 +193,8 @@ def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[
               "![RRE and RTE distributions](rre_rte_cdf.png)", "",
               "LaTeX (the paper's layouts): " + ", ".join(f"[`{t}`]({t})" for t in tex), "",
               "Time per pair is the median matcher time on the machine that evaluated the row (2 CPU cores, "
-              "one thread), not a speed benchmark; `docs/benchmarks.md` has those.", ""]
+              "one thread), not a speed benchmark; `docs/benchmarks.md` has those. Training is the summed step "
+              "time of the checkpoint's whole training chain (the zoo's `cpu_hours`).", ""]
     return "\n".join(lines)
 
 

@@ -11,6 +11,14 @@ import tomllib
 from i2pbench.protocol import Protocol, load_protocol
 
 REPO = Path(__file__).resolve().parents[1]
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `pytest -n 2` (scripts/test.sh) runs two workers on a two-core machine: one thread each, for
+    # torch here and for every subprocess a test starts, or the two oversubscribe the cores
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
 SHARED = Path(os.environ.get("I2PBENCH_SHARED", REPO.parent / "shared"))
 REDKITCHEN = SHARED / "data" / "7scenes-redkitchen"
 FORMAT_FIXTURE = SHARED / "data" / "7scenes-format-fixture"
