@@ -275,7 +275,27 @@ def main(argv=None):
     m.add_argument("--pairs", type=int, default=6)
     m.add_argument("--repeats", type=int, default=3)
     m.add_argument("--threads", type=int, default=2)
+    p = sub.add_parser("features", help="cross-view probe of frozen image descriptors (matr/feature_probe.py)")
+    p.add_argument("--raw", required=True, help="a 7-Scenes-layout sequence folder (frame-NNNNNN.color/depth/pose)")
+    p.add_argument("--frames", default="450-599", help="first-last frame numbers")
+    p.add_argument("--gaps", default="5,15,30", help="frame gaps of the pairs")
+    p.add_argument("--stride", type=int, default=10, help="first frames of the pairs, every N")
+    p.add_argument("--candidates", default="xfeat,disk,resnet-fpn,trained:teacher-cpu-7scenes-mini-q5-lr")
+    p.add_argument("--threads", type=int, default=1)
     a = ap.parse_args(argv)
+    if a.cmd == "features":
+        from .feature_probe import run_probe
+
+        torch.set_num_threads(a.threads)
+        first, last = (int(x) for x in a.frames.split("-"))
+        rows = run_probe(Path(a.raw), range(first, last + 1), [int(g) for g in a.gaps.split(",")],
+                         a.candidates.split(","), stride=a.stride)
+        print(f"{'candidate':<44} {'gap':>4} {'pairs':>5} {'cells':>6} {'coarse %':>9} {'fine %':>7} "
+              f"{'ms/img':>7} {'weights':>9}")
+        for r in rows:
+            print(f"{r['candidate']:<44} {r['gap']:>4} {r['pairs']:>5} {r['cells']:>6} {100 * r['coarse']:>9.1f} "
+                  f"{100 * r['fine']:>7.1f} {r['ms_per_image']:>7.0f} {r['weights']:>9,}")
+        return
     if a.cmd == "overfit":
         overfit(a.data, a.lr, a.steps, a.threads)
         return
