@@ -32,7 +32,7 @@ from pathlib import Path
 import tomllib
 
 from .files import atomic_write_text
-from .report import Entry, ReportError, _training_hours, find_entries, run_evaluation, write_report
+from .report import REPORTED, Entry, ReportError, _training_hours, find_entries, run_evaluation, write_report
 
 RESULTS_ROOT = Path("results")
 REPORTS_ROOT = Path("reports")
@@ -181,6 +181,13 @@ def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[
                      Path(ck).name if ck else "--"])
     lines += _md_table(["row", "matcher", "PIR", "IR", "FMR", "RR", "RRE (deg)", "RTE (cm)", "time/pair (ms)",
                         "training (h)", "checkpoint"], rows)
+    published = REPORTED.get(proto["name"], []) if page.get("published") else []
+    if published:
+        lines += ["", ("Published (the seed paper's tables: paper-scale models on the official split, \"Kitchen\" its "
+                          "redkitchen column; not measured here, set beside the rows in the LaTeX tables):"), ""]
+        lines += _md_table(["method", "PIR", "IR", "FMR", "RR"],
+                           [[name] + [("--" if vals.get(k) is None else f"{vals[k]:.1f}") for k in ("pir", "ir", "fmr", "rr")]
+                            for name, vals in published])
     if len(levels) > 1:
         for key, what in (("ir", "Inlier ratio"), ("rr", "Registration recall")):
             lines += ["", f"## {what} under occlusion", ""]
