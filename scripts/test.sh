@@ -13,4 +13,6 @@ if ! command -v pdflatex >/dev/null 2>&1; then
 fi
 export I2PBENCH_REQUIRE_LATEX=1
 .venv/bin/ruff check .            # the lint rules of pyproject.toml [tool.ruff]
-exec .venv/bin/python -m pytest -q "$@"
+# two workers (pytest-xdist), each test file on one of them (its module fixtures built once); the
+# session fixtures (rendered and prepared data) are built by each worker
+exec .venv/bin/python -m pytest -q -n 2 --dist loadfile "$@"
