@@ -46,15 +46,15 @@ def test_oracle_pir_on_real_mini(real_mini, tmp_path):
 
 
 @pytest.mark.shared_data
-def test_oracle_and_random_on_real_mini(real_mini, tmp_path):
+def test_oracle_on_real_mini(real_mini, tmp_path):
+    """The random matcher's floor (RR 0) is pinned on the synthetic card above: on the 38 real
+    pairs its all-outlier RANSAC runs every iteration (~2.5 CPU minutes) for the same check."""
     s = run_eval(real_mini.out, "oracle", tmp_path / "exact")
     assert s["pairs"] == real_mini.summary["pairs"]["test"]
     assert s["mean_over_scenes"]["ir"] == s["mean_over_scenes"]["fmr"] == s["mean_over_scenes"]["rr"] == 1.0
     s = run_eval(real_mini.out, "oracle", tmp_path / "out70", outlier_ratio=0.7, count=2000)
     assert abs(s["mean_over_pairs"]["ir"] - 0.30) < 0.02
     assert s["mean_over_scenes"]["rr"] > 0.9
-    s = run_eval(real_mini.out, "random", tmp_path / "random", count=300)
-    assert s["mean_over_scenes"]["rr"] == 0.0
 
 
 def test_occlusion_removes_points_and_keeps_ground_truth(tiny_synthetic):
