@@ -211,7 +211,7 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
         rows.append((_row_name(es[0]), [mos(es, "rr"), cell(es, lambda e: e.summary.get("matcher_time_s_median"), 1000.0),
                                         _checkpoint_weights_m(ckpt), _checkpoint_mb(ckpt),
                                         cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0),
-                                        cell(es, lambda e: _training_hours(e.summary["matcher"].get("checkpoint")),
+                                        cell(es, lambda e: training_hours(e.summary["matcher"].get("checkpoint")),
                                              1.0)],
                      es[0].oracle))
     save("table9_efficiency.tex", _table(f"Efficiency, {_tex_escape(proto_txt)}: RR (\\%), median matcher time per "
@@ -272,7 +272,7 @@ def _checkpoint_file(ckpt: str | None) -> Path | None:
     return None
 
 
-def _training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
+def training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
     """Summed training step time in hours of a row's checkpoint, its whole chain: a trainer's
     ``model.pt`` reads the ``train_log.csv`` beside it and adds the run it was started from
     (``run.json``'s ``init``); a zoo file (``checkpoints/zoo.toml``) gives its recorded
@@ -294,7 +294,7 @@ def _training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
         except (OSError, KeyError, ValueError, TypeError):
             return None
         if init:
-            before = _training_hours(init, _depth + 1)
+            before = training_hours(init, _depth + 1)
             return None if before is None else hours + before
         return hours
     try:

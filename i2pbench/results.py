@@ -32,7 +32,7 @@ from pathlib import Path
 import tomllib
 
 from .files import atomic_write_text
-from .report import REPORTED, Entry, ReportError, _training_hours, find_entries, run_evaluation, write_report
+from .report import REPORTED, Entry, ReportError, find_entries, run_evaluation, training_hours, write_report
 
 RESULTS_ROOT = Path("results")
 REPORTS_ROOT = Path("reports")
@@ -177,7 +177,7 @@ def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[
                      "--" if m.get("rre_deg") is None else f"{m['rre_deg']:.2f}",
                      "--" if m.get("rte_m") is None else f"{100 * m['rte_m']:.1f}",
                      f"{1000 * e.summary.get('matcher_time_s_median', float('nan')):.0f}",
-                     "--" if (h := _training_hours(ck)) is None else f"{h:.2f}",
+                     "--" if (h := training_hours(ck)) is None else f"{h:.2f}",
                      Path(ck).name if ck else "--"])
     lines += _md_table(["row", "matcher", "PIR", "IR", "FMR", "RR", "RRE (deg)", "RTE (cm)", "time/pair (ms)",
                         "training (h)", "checkpoint"], rows)

@@ -198,23 +198,23 @@ def test_table9_training_hours_add_up_the_chain_a_checkpoint_was_trained_by(tmp_
 
     from conftest import REPO
 
-    from i2pbench.report import _training_hours
+    from i2pbench.report import training_hours
     from i2pbench.zoo import load_zoo
 
     zoo = load_zoo(REPO / "checkpoints" / "zoo.toml")
     start = zoo["teacher-cpu-7scenes-mini-q5-11k"]
-    assert _training_hours(str(start.path)) == start.cpu_hours          # a zoo file: its recorded hours
+    assert training_hours(str(start.path)) == start.cpu_hours          # a zoo file: its recorded hours
     first, second = tmp_path / "first", tmp_path / "second"
     for run, times, init in ((first, [1800, 1800], str(start.path)), (second, [360, 720, 360], str(first / "model.pt"))):
         run.mkdir()
         (run / "model.pt").write_bytes(b"weights")
         (run / "train_log.csv").write_text("step,loss,time_s\n" + "".join(f"{i},1.0,{t}\n" for i, t in enumerate(times)))
         (run / "run.json").write_text(json.dumps({"config": {"init": init}}))
-    assert abs(_training_hours(str(first / "model.pt")) - (1.0 + start.cpu_hours)) < 1e-9
-    assert abs(_training_hours(str(second / "model.pt")) - (0.4 + 1.0 + start.cpu_hours)) < 1e-9
+    assert abs(training_hours(str(first / "model.pt")) - (1.0 + start.cpu_hours)) < 1e-9
+    assert abs(training_hours(str(second / "model.pt")) - (0.4 + 1.0 + start.cpu_hours)) < 1e-9
     (first / "run.json").write_text(json.dumps({"config": {"init": str(tmp_path / "elsewhere.pt")}}))
-    assert _training_hours(str(second / "model.pt")) is None            # a chain we cannot follow: no number
-    assert _training_hours(str(tmp_path / "absent.pt")) is None and _training_hours(None) is None
+    assert training_hours(str(second / "model.pt")) is None            # a chain we cannot follow: no number
+    assert training_hours(str(tmp_path / "absent.pt")) is None and training_hours(None) is None
 
 
 def test_published_rows_beside_a_one_scene_card_are_the_papers_kitchen_column(two_runs, tmp_path, monkeypatch):
