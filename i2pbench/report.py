@@ -276,7 +276,9 @@ def training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
     """Summed training step time in hours of a row's checkpoint, its whole chain: a trainer's
     ``model.pt`` reads the ``train_log.csv`` beside it and adds the run it was started from
     (``run.json``'s ``init``); a zoo file (``checkpoints/zoo.toml``) gives its recorded
-    ``cpu_hours``. None when neither says (a file from elsewhere)."""
+    ``cpu_hours``. None when neither says (a file from elsewhere). A logged step longer than 10x
+    the run's median counts as the median: its wall time held a stopped or starved process
+    (``kill -STOP``, a suspended machine), not training work."""
     import csv
     import json
 
@@ -289,7 +291,9 @@ def training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
     if p.name == "model.pt" and log.is_file():
         try:
             with log.open(newline="") as f:
-                hours = sum(float(r["time_s"]) for r in csv.DictReader(f)) / 3600
+                steps = np.array([float(r["time_s"]) for r in csv.DictReader(f)])
+            median = float(np.median(steps)) if len(steps) else 0.0
+            hours = float(np.where(steps > 10 * median, median, steps).sum()) / 3600
             init = json.loads(run.read_text())["config"].get("init") if run.is_file() else None
         except (OSError, KeyError, ValueError, TypeError):
             return None

@@ -215,6 +215,9 @@ def test_table9_training_hours_add_up_the_chain_a_checkpoint_was_trained_by(tmp_
     (first / "run.json").write_text(json.dumps({"config": {"init": str(tmp_path / "elsewhere.pt")}}))
     assert training_hours(str(second / "model.pt")) is None            # a chain we cannot follow: no number
     assert training_hours(str(tmp_path / "absent.pt")) is None and training_hours(None) is None
+    (first / "train_log.csv").write_text("step,loss,time_s\n0,1.0,1800\n1,1.0,1800\n2,1.0,1800\n3,1.0,90000\n")
+    (first / "run.json").write_text(json.dumps({"config": {"init": None}}))
+    assert abs(training_hours(str(first / "model.pt")) - 2.0) < 1e-9    # a stopped process's 25 h: one step
 
 
 def test_published_rows_beside_a_one_scene_card_are_the_papers_kitchen_column(two_runs, tmp_path, monkeypatch):
