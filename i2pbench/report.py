@@ -262,11 +262,18 @@ def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], 
 
 
 def _checkpoint_file(ckpt: str | None) -> Path | None:
-    """A row's checkpoint: the path as recorded, else (a relative path such as
-    ``checkpoints/x.pt`` read from another folder) the same path in the repository."""
+    """A row's checkpoint: the path as recorded, else the same path in the repository (a relative
+    ``checkpoints/x.pt`` read from another folder), else, for a path recorded in another clone
+    (``/elsewhere/checkpoints/x.pt``), the repository's ``checkpoints/x.pt``."""
     if not ckpt:
         return None
-    for p in (Path(ckpt), Path(__file__).resolve().parents[1] / ckpt):
+    repo = Path(__file__).resolve().parents[1]
+    recorded = Path(ckpt)
+    candidates = [recorded, repo / recorded]
+    if "checkpoints" in recorded.parts[:-1]:
+        i = len(recorded.parts) - 1 - recorded.parts[::-1].index("checkpoints")
+        candidates.append(repo.joinpath(*recorded.parts[i:]))
+    for p in candidates:
         if p.is_file():
             return p
     return None

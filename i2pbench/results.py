@@ -69,6 +69,13 @@ def add_results(out: Path, name: str, root: Path = RESULTS_ROOT, evaluation: dic
     return written
 
 
+def _relative_if_inside(path: Path) -> Path:
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
+
+
 def evaluate_page(card_dir: Path, runs_root: Path = Path("runs/zoo"), only: list[str] | None = None,
                   overwrite: bool = False, say=print, zoo: dict | None = None) -> list[str]:
     """Evaluate the rows of ``card_dir/page.toml`` that have no results yet (every row named in
@@ -114,7 +121,9 @@ def evaluate_page(card_dir: Path, runs_root: Path = Path("runs/zoo"), only: list
         missing = [r for r in todo if r not in zoo]
         if missing:
             raise ReportError(f"{path}: row(s) {', '.join(missing)} are not zoo models (`i2pbench models`)")
-        checkpoints = {r: zoo[r].verified_path() for r in todo}
+        # recorded relative to the working folder when inside it (as `--checkpoint checkpoints/x.pt`
+        # records it), so the committed run.json names no machine's absolute path
+        checkpoints = {r: _relative_if_inside(zoo[r].verified_path()) for r in todo}
     except ZooError as exc:
         raise ReportError(str(exc)) from None
     for row in todo:

@@ -235,3 +235,18 @@ def test_published_rows_beside_a_one_scene_card_are_the_papers_kitchen_column(tw
     assert "P2-Net (reported, Kitchen)" in t2 and "85.2" in t2
     write_report([(two_runs / "exact", None)], tmp_path / "without", figures=False)
     assert "reported" not in (tmp_path / "without" / "table2_summary.tex").read_text()
+
+
+def test_a_checkpoint_recorded_in_another_clone_is_found_in_this_repository():
+    """Committed results record the checkpoint path of the machine that evaluated them; a clean
+    clone elsewhere must still read the zoo file's size, weights and training hours."""
+    from conftest import REPO
+
+    from i2pbench.report import _checkpoint_file
+
+    name = "teacher-cpu-7scenes-mini-q5-lr.pt"
+    here = REPO / "checkpoints" / name
+    assert _checkpoint_file(f"/some/other/clone/checkpoints/{name}").resolve() == here.resolve()
+    assert _checkpoint_file(f"checkpoints/{name}").resolve() == here.resolve()
+    assert _checkpoint_file("/some/other/clone/checkpoints/absent.pt") is None
+    assert _checkpoint_file(f"/some/other/clone/{name}") is None       # only a checkpoints/ path is mapped
