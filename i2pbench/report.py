@@ -312,8 +312,10 @@ def training_hours(ckpt: str | None, _depth: int = 0) -> float | None:
         zoo = load_zoo()
     except (ZooError, OSError):
         return None
-    for e in zoo.values():
-        if e.path.is_file() and e.path.resolve() == p.resolve():
+    from .files import file_sha256
+
+    for e in zoo.values():   # the zoo file itself, or a copy of it elsewhere (another clone): same content
+        if e.path.is_file() and (e.path.resolve() == p.resolve() or (p.name == e.file and file_sha256(p) == e.sha256)):
             return e.cpu_hours
     return None
 
