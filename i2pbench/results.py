@@ -93,10 +93,7 @@ def evaluate_page(card_dir: Path, runs_root: Path = Path("runs/zoo"), only: list
     path = card_dir / "page.toml"
     if not path.is_file():
         raise ReportError(f"{path}: no such file (a page names its rows, data and occlusion levels)")
-    page = tomllib.loads(path.read_text(encoding="utf-8"))
-    unknown = sorted(set(page) - _PAGE_KEYS)
-    if unknown:
-        raise ReportError(f"{path}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(_PAGE_KEYS))}")
+    page = _read_page(path)
     if "data" not in page:
         raise ReportError(f"{path}: no `data` (the prepared folder its rows are evaluated on)")
     data = Path(page["data"])
@@ -140,12 +137,18 @@ def evaluate_page(card_dir: Path, runs_root: Path = Path("runs/zoo"), only: list
     return todo
 
 
-def _page(card_dir: Path) -> dict:
-    path = card_dir / "page.toml"
+def _read_page(path: Path) -> dict:
+    """``page.toml`` ({} when absent), its keys checked."""
     page = tomllib.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
     unknown = sorted(set(page) - _PAGE_KEYS)
     if unknown:
         raise ReportError(f"{path}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(_PAGE_KEYS))}")
+    return page
+
+
+def _page(card_dir: Path) -> dict:
+    path = card_dir / "page.toml"
+    page = _read_page(path)
     present = sorted(p.name for p in card_dir.iterdir() if p.is_dir())
     rows = page.get("rows", present)
     missing = [r for r in rows if r not in present]
