@@ -949,6 +949,28 @@ def bench_harness_cmd(
         _fail(str(exc))
 
 
+@bench_app.command("shards")
+def bench_shards_cmd(
+    matcher: str = typer.Option(..., help="registered matcher name"),
+    data: Path = typer.Option(..., help="prepared folder (e.g. data/synthetic-scale: 2,282 test pairs)"),
+    out: Path = typer.Option(..., help="new folder for the two runs, their logs and bench-shards.json"),
+    checkpoint: Optional[str] = typer.Option(None, help="the matcher's weights: a file or a zoo name"),
+    param: list[str] = typer.Option([], help="matcher parameter key=value (repeatable)"),
+    shards: int = typer.Option(2, help="shard processes started at once"),
+    threads: int = typer.Option(1, help="OMP_NUM_THREADS of every process"),
+    split: str = typer.Option("test", help="train, val or test"),
+):
+    """Predictions by one process, then by SHARDS processes at once (`predict --shard i/N`), each
+    scored by `evaluate`: wall time, pairs/s, peak memory, speed-up, and the per-pair results
+    checked equal."""
+    from .bench_shards import BenchError, bench_shards
+
+    try:
+        bench_shards(matcher, data, out, shards, threads, checkpoint, param, split, console)
+    except BenchError as exc:
+        _fail(str(exc))
+
+
 @bench_app.command("prepare")
 def bench_prepare(
     raw: Path = typer.Option(..., help="raw 7-Scenes-layout root"),

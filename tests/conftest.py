@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
+import subprocess
+import traceback
 from pathlib import Path
+from typing import Any, Callable
 
 import pytest
 import tomllib
+from filelock import FileLock  # (torch requires filelock)
 
 from i2pbench.protocol import Protocol, load_protocol
 
@@ -22,6 +28,25 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 SHARED = Path(os.environ.get("I2PBENCH_SHARED", REPO.parent / "shared"))
 REDKITCHEN = SHARED / "data" / "7scenes-redkitchen"
 FORMAT_FIXTURE = SHARED / "data" / "7scenes-format-fixture"
+
+
+def cli(*args) -> subprocess.CompletedProcess:
+    """``i2pbench ARGS`` run in this process, as a finished process (return code, stdout).
+
+    The command line a user types, without the ~7 s a new process spends importing torch and
+    torch._dynamo (which the optimiser imports). An exception that escapes the command is a bug
+    the tests look for: its traceback is appended to stdout, after the word "Traceback".
+    """
+    from typer.testing import CliRunner
+
+    from i2pbench.cli import app
+
+    argv = [str(a) for a in args]
+    res = CliRunner().invoke(app, argv)
+    out = res.output
+    if res.exception is not None and not isinstance(res.exception, SystemExit):
+        out += "\nTraceback (in-process):\n" + "".join(traceback.format_exception(res.exception))
+    return subprocess.CompletedProcess(argv, res.exit_code, out, "")
 
 
 def need(path: Path) -> Path:
@@ -57,9 +82,42 @@ def card_with(name: str, **pairs_overrides) -> Protocol:
     return Protocol(base.name, base.version, data, base.source_text)
 
 
+def built_once(tmp_path_factory, name: str, build: Callable[[Path], Any], encode: Callable[[Any], Any] = lambda v: v,
+               decode: Callable[[Any], Any] = lambda v: v):
+    """``build(folder)``'s value, built once per test run.
+
+    Under pytest-xdist every worker runs the session fixtures of its own; the data they prepare is
+    the same, so the first worker to ask builds it in a folder beside the workers' own and writes
+    ``encode(value)`` as JSON, and the others wait on a file lock and ``decode`` it. Tests that
+    change the data work on a copy (and leave out ``cache/``, which any evaluation may be filling).
+    """
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return build(tmp_path_factory.mktemp(name))
+    base = tmp_path_factory.getbasetemp().parent      # the run's folder, above popen-gw0, popen-gw1
+    folder, result = base / f"shared-{name}", base / f"shared-{name}.json"
+    with FileLock(str(base / f"shared-{name}.lock")):
+        if result.is_file():
+            return decode(json.loads(result.read_text()))
+        shutil.rmtree(folder, ignore_errors=True)     # a worker that failed half-way
+        folder.mkdir()
+        value = build(folder)
+        result.write_text(json.dumps(encode(value)))
+        return value
+
+
+def _prepared(value) -> dict:
+    return {"out": str(value.out), "summary": value.summary, "pairs": value.pairs}
+
+
+def _prepare_result(d: dict):
+    from i2pbench.prepare import PrepareResult
+
+    return PrepareResult(Path(d["out"]), d["summary"], d["pairs"])
+
+
 @pytest.fixture(scope="session")
 def tiny_synthetic(tmp_path_factory):
-    """One room, two sequences of 50 frames, rendered and prepared once per test session.
+    """One room, two sequences of 50 frames, rendered and prepared once per test run.
 
     Returns:
         (root, render stats, PrepareResult); raw frames in root/raw, prepared data in root/out.
@@ -67,11 +125,15 @@ def tiny_synthetic(tmp_path_factory):
     from i2pbench.datasets.synthetic import SyntheticConfig, render_dataset
     from i2pbench.prepare import prepare
 
-    cfg = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
-    root = tmp_path_factory.mktemp("synthetic")
-    stats = render_dataset(root / "raw", cfg, workers=2)
-    res = prepare(root / "raw", root / "out", load_protocol("synthetic"), workers=2, show_progress=False)
-    return root, stats, res
+    def build(root: Path):
+        cfg = SyntheticConfig(scenes=1, sequences_per_scene=2, frames_per_sequence=50, seed=3)
+        stats = render_dataset(root / "raw", cfg, workers=2)
+        res = prepare(root / "raw", root / "out", load_protocol("synthetic"), workers=2, show_progress=False)
+        return root, stats, res
+
+    return built_once(tmp_path_factory, "synthetic", build,
+                      lambda v: [str(v[0]), v[1], _prepared(v[2])],
+                      lambda d: (Path(d[0]), d[1], _prepare_result(d[2])))
 
 
 @pytest.fixture(scope="session")
@@ -80,18 +142,21 @@ def many_pairs(tiny_synthetic, tmp_path_factory):
     several-scene and RANSAC-order tests)."""
     from i2pbench.prepare import prepare
 
-    root = tiny_synthetic[0]
-    return prepare(root / "raw", tmp_path_factory.mktemp("many") / "out", card_with("synthetic", fragment_frames=5),
-                   workers=2, show_progress=False)
+    raw = tiny_synthetic[0] / "raw"
+    return built_once(tmp_path_factory, "many", lambda folder: prepare(
+        raw, folder / "out", card_with("synthetic", fragment_frames=5), workers=2, show_progress=False),
+        _prepared, _prepare_result)
 
 
 @pytest.fixture(scope="session")
 def real_mini(tmp_path_factory):
-    """The shared 600 real frames prepared with the 7scenes-mini card, once per session."""
+    """The shared 600 real frames prepared with the 7scenes-mini card, once per test run."""
     from i2pbench.prepare import prepare
 
-    out = tmp_path_factory.mktemp("mini") / "out"
-    return prepare(need(REDKITCHEN), out, load_protocol("7scenes-mini"), workers=2, show_progress=False)
+    raw = need(REDKITCHEN)
+    return built_once(tmp_path_factory, "mini", lambda folder: prepare(
+        raw, folder / "out", load_protocol("7scenes-mini"), workers=2, show_progress=False),
+        _prepared, _prepare_result)
 
 
 MATR_FIXTURE = SHARED / "fixtures" / "matr-reference"

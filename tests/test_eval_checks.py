@@ -215,7 +215,7 @@ def test_evaluate_fills_the_benchmark_patch_cache_once_and_every_run_reads_it(ti
     from i2pbench.evaluate import patch_cache_dir
 
     data = tmp_path / "data"
-    shutil.copytree(tiny_synthetic[2].out, data)   # a cache of its own: other tests share the fixture
+    shutil.copytree(tiny_synthetic[2].out, data, ignore=shutil.ignore_patterns("cache"))   # a cache of its own
     run = predict(data, "oracle", tmp_path / "run", params={"patches": True, "outlier_ratio": 0.3},
                   show_progress=False)
     a = _results(evaluate(run, show_progress=False))

@@ -140,19 +140,23 @@ def test_killed_eval_resumes_and_truncated_npz_is_redone(many_pairs, tmp_path):
 
 
 def test_two_shards_merge_to_the_single_process_result(tiny_synthetic, tmp_path):
+    """`i2pbench bench shards`: one `predict` process, then two `predict --shard i/2` at once, each
+    run scored by `evaluate`; the merged run equals the single one pair by pair."""
+    from i2pbench.bench_shards import BenchError, bench_shards, per_pair_results
+
     data = tiny_synthetic[2].out
-    procs = [subprocess.Popen(_cli("eval", "--matcher", "oracle", "--param", "outlier_ratio=0.5", "--data", str(data),
-                                   "--out", str(tmp_path / "sharded"), "--shard", f"{i}/2"),
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(2)]
-    outs = [p.communicate()[0] for p in procs]
-    assert all(p.returncode == 0 for p in procs), outs
-    run = tmp_path / "sharded" / "occlusion-0.00"
-    res = subprocess.run(_cli("evaluate", "--run", str(run)), capture_output=True, text=True)
-    assert res.returncode == 0, res.stdout + res.stderr
-    merged = summary(next(run.glob("eval-*")))
-    single = run_eval(data, "oracle", tmp_path / "single", outlier_ratio=0.5)
-    assert merged["pairs"] == single["pairs"] and merged["status"] == single["status"]
-    assert merged["mean_over_scenes"] == single["mean_over_scenes"]
+    f = bench_shards("oracle", data, tmp_path / "b", shards=2, params=["outlier_ratio=0.5"])
+    single, merged = (tmp_path / "b" / name / "occlusion-0.00" for name in ("single", "sharded"))
+    assert f["identical"] and f["single"]["pairs"] == f["sharded"]["pairs"] == len(per_pair_results(single)) >= 3
+    assert f["sharded"]["processes"] == 2 and f["single"]["peak_rss_mb"] > 10 and f["speedup"] > 0
+    assert len(list((merged / "predictions").glob("*.npz"))) == f["single"]["pairs"]
+    a, b = summary(next(single.glob("eval-*"))), summary(next(merged.glob("eval-*")))
+    assert a["status"] == b["status"] and a["mean_over_scenes"] == b["mean_over_scenes"]
+    assert json.loads((tmp_path / "b" / "bench-shards.json").read_text())["identical"] is True
+    with pytest.raises(BenchError, match="exists"):                       # timings need fresh runs
+        bench_shards("oracle", data, tmp_path / "b")
+    with pytest.raises(BenchError, match="exited 2"):                     # a failing command is named
+        bench_shards("oracle", data, tmp_path / "c", params=["no_such_param=1"])
 
 
 def test_the_cards_aggregate_picks_the_headline_mean(tiny_synthetic, tmp_path):
@@ -164,7 +168,7 @@ def test_the_cards_aggregate_picks_the_headline_mean(tiny_synthetic, tmp_path):
     from i2pbench.results_schema import headline_mean
 
     data = tmp_path / "data"
-    shutil.copytree(tiny_synthetic[2].out, data)
+    shutil.copytree(tiny_synthetic[2].out, data, ignore=shutil.ignore_patterns("cache"))
     card = data / "protocol.toml"
     card.write_text(card.read_text().replace('aggregate = "mean-over-scenes"', 'aggregate = "mean-over-pairs"'))
     s = run_eval(data, "oracle", tmp_path / "pairs", outlier_ratio=0.5)

@@ -61,7 +61,7 @@ trainer = "teacher"
 data = "{data}"
 seeds = [1]
 max_steps = 2
-params = {{ max_points_train = 1500 }}
+params = {{ max_points_train = 1500, image_hw = "120,160" }}
 settings = {{ workers = 0, val_pairs = 0, threads = 1 }}
 
 [[arm]]
@@ -71,7 +71,7 @@ data = "{data}"
 seeds = [1]
 max_steps = 1
 init = "arm:teacher"
-params = {{ max_points_train = 1500 }}
+params = {{ max_points_train = 1500, image_hw = "120,160" }}
 settings = {{ workers = 0, val_pairs = 0, threads = 1 }}
 
 [evaluation]

@@ -79,7 +79,7 @@ def test_grid_pixels_keep_only_patches_with_depth():
 
 
 def test_descriptor_loss_falls_when_overfitting_one_batch(tiny_synthetic):
-    terms, _ = overfit_one_batch(FCGFTask, tiny_synthetic[0] / "out", 25)
+    terms, _ = overfit_one_batch(FCGFTask, tiny_synthetic[0] / "out", 8)   # the fall comes in the first ~4 steps
     assert terms[-1]["skipped_terms"] == 0
     assert terms[-1]["loss"] < 0.5 * terms[0]["loss"], terms
 

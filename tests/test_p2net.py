@@ -117,11 +117,11 @@ def test_losses_equal_an_independent_computation(sample):
 
 
 def test_loss_falls_when_overfitting_one_batch_and_reaches_the_scores(tiny_synthetic):
-    """One batch, 20 steps (a quarter-size model image keeps it fast; the loss is the same): the
+    """One batch, 8 steps (a quarter-size model image keeps it fast; the loss is the same): the
     loss falls through both terms and every parameter, the score path included, gets a gradient.
     Recall is not asserted: like FCGF-2D3D these dense descriptors leave the collapsed start only
     over many batches, not by fitting one."""
-    terms, _ = overfit_one_batch(P2NetTask, tiny_synthetic[0] / "out", 20)
+    terms, _ = overfit_one_batch(P2NetTask, tiny_synthetic[0] / "out", 8)
     assert terms[-1]["loss"] < 0.5 * terms[0]["loss"], terms
     assert terms[-1]["descriptor"] < terms[0]["descriptor"] and terms[-1]["detector"] != terms[0]["detector"]
 

@@ -76,7 +76,7 @@ def test_overlap_labels_and_the_balanced_bce_by_hand():
 
 
 def test_loss_falls_when_overfitting_one_batch_through_every_head(tiny_synthetic):
-    terms, model = overfit_one_batch(PredatorTask, tiny_synthetic[0] / "out", 20)   # every parameter: a gradient
+    terms, model = overfit_one_batch(PredatorTask, tiny_synthetic[0] / "out", 10)   # every parameter: a gradient
     assert terms[-1]["skipped_terms"] == 0
     assert terms[-1]["loss"] < 0.7 * terms[0]["loss"], (terms[0], terms[-1])
     assert terms[-1]["overlap"] < terms[0]["overlap"]

@@ -1,5 +1,6 @@
 """The documented "your own data" sections (README and docs/) run as written (on data these tests make)."""
 
+import contextlib
 import json
 import re
 import shlex
@@ -8,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import REDKITCHEN, REPO, need
+from conftest import REDKITCHEN, REPO, cli, need
 
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 
@@ -38,10 +39,14 @@ def commands(text: str) -> list[str]:
 
 
 def run_as_written(cmd: str, cwd) -> subprocess.CompletedProcess:
+    """One README command in ``cwd``: an ``i2pbench`` command runs in this process (the same
+    command line, parsed by the same app, without a new process's torch import)."""
     args = shlex.split(cmd)
     if args[0] == ".venv/bin/i2pbench":
-        args = [sys.executable, "-m", "i2pbench.cli", *args[1:]]
-    res = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=600)
+        with contextlib.chdir(cwd):
+            res = cli(*args[1:])
+    else:
+        res = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, f"{cmd}\n{res.stdout}\n{res.stderr}"
     return res
 

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import REPO, free_port
+from conftest import REPO, cli, free_port
 from i2pbench_matchers.matr.inputs import MATRInput, gray_image, image_node_masks, scaled_intrinsics
 from i2pbench_matchers.matr.model import PRESETS
 from i2pbench_matchers.matr.pyramid import build_pyramid
@@ -88,11 +88,15 @@ def test_scaled_intrinsics_pixel_centres():
     assert k.fx == 292.5 and k.cx == (320.0 + 0.5) / 2 - 0.5 and (k.width, k.height) == (320, 240)
 
 
+# the cpu preset at a quarter of its image area and 1,500 points: what these tests check (resume,
+# precision, budgets, signals, DDP) does not depend on the size, and a step costs ~4x less
+SMALL_RUN = ["--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500",
+             "--param", "image_hw=120,160", "--workers", "0", "--threads", "1", "--val-pairs", "0"]
+
+
 def _train(data, out, *extra):
-    cmd = [sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(out),
-           "--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500",
-           "--workers", "0", "--threads", "1", "--val-pairs", "0", "--checkpoint-every", "1", *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
+    """``i2pbench train teacher`` in this process (tests/conftest.py: cli)."""
+    return cli("train", "teacher", "--data", data, "--out", out, *SMALL_RUN, "--checkpoint-every", "1", *extra)
 
 
 def test_resume_continues_bit_for_bit(tiny_synthetic, tmp_path):
@@ -115,9 +119,8 @@ def test_resume_continues_bit_for_bit(tiny_synthetic, tmp_path):
     strip = [",".join(r.split(",")[:-1]) for r in la], [",".join(r.split(",")[:-1]) for r in lb]  # minus time_s
     assert strip[0] == strip[1] and len(la) == 4
     # the exported model evaluates through the harness as the `teacher` plug-in
-    ev = subprocess.run([sys.executable, "-m", "i2pbench.cli", "eval", "--matcher", "teacher", "--checkpoint",
-                         str(tmp_path / "a" / "model.pt"), "--data", str(data), "--out", str(tmp_path / "ev")],
-                        capture_output=True, text=True, cwd=REPO, timeout=600)
+    ev = cli("eval", "--matcher", "teacher", "--checkpoint", tmp_path / "a" / "model.pt", "--data", data,
+             "--out", tmp_path / "ev")
     assert ev.returncode == 0, ev.stdout + ev.stderr
     run = json.loads((tmp_path / "ev" / "occlusion-0.00" / "run.json").read_text())
     assert run["query_depth"] is True and run["config"]["matcher"]["name"] == "teacher"
@@ -129,9 +132,8 @@ def test_two_processes_follow_the_single_process_run(tiny_synthetic, tmp_path):
     single = _train(data, tmp_path / "one", "--max-steps", "2", "--batch", "2")
     assert single.returncode == 0, single.stdout + single.stderr
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(free_port()),
-           "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(tmp_path / "two"),
-           "--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500", "--workers", "0",
-           "--threads", "1", "--val-pairs", "0", "--checkpoint-every", "1", "--max-steps", "2", "--batch", "2"]
+           "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(tmp_path / "two"), *SMALL_RUN,
+           "--checkpoint-every", "1", "--max-steps", "2", "--batch", "2"]
     ddp = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=600)
     assert ddp.returncode == 0, ddp.stdout + ddp.stderr
     assert json.loads((tmp_path / "two" / "run.json").read_text())["world_size"] == 2
@@ -275,10 +277,8 @@ def test_sigterm_saves_the_step_reached_and_resume_continues(tiny_synthetic, tmp
     import time
 
     data, out = tiny_synthetic[0] / "out", tmp_path / "r"
-    cmd = [sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(out),
-           "--preset", "cpu", "--param", "max_points_train=1500", "--param", "max_points_test=1500",
-           "--workers", "0", "--threads", "1",
-           "--val-pairs", "0", "--checkpoint-every", "1000", "--max-steps", "500"]
+    cmd = [sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", str(data), "--out", str(out), *SMALL_RUN,
+           "--checkpoint-every", "1000", "--max-steps", "500"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     log = out / "train_log.csv"
     deadline = time.monotonic() + 300
@@ -379,16 +379,13 @@ def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "checkpoint.pt").write_bytes(evil.read_bytes())
-    res = subprocess.run([sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data",
-                          str(tiny_synthetic[0] / "out"), "--out", str(run), "--resume", "--workers", "0"],
-                         capture_output=True, text=True, cwd=REPO, timeout=300)
+    res = cli("train", "teacher", "--data", tiny_synthetic[0] / "out", "--out", run, "--resume", "--workers", "0")
     assert res.returncode == 2 and "never unpickles" in res.stdout and "Traceback" not in res.stdout + res.stderr
     data = str(tiny_synthetic[0] / "out")
     for cmd in (["eval", "--matcher", "teacher", "--checkpoint", str(evil), "--data", data, "--out", str(tmp_path / "ev")],
                 ["train", "teacher", "--data", data, "--out", str(tmp_path / "init"), "--init", str(evil),
                  "--workers", "0", "--max-steps", "1"]):
-        res = subprocess.run([sys.executable, "-m", "i2pbench.cli", *cmd], capture_output=True, text=True, cwd=REPO,
-                             timeout=300)
+        res = cli(*cmd)
         assert res.returncode == 2 and "never unpickles" in res.stdout, (cmd[0], res.stdout + res.stderr)
         assert "Traceback" not in res.stdout + res.stderr
     assert not marker.exists()
@@ -401,8 +398,7 @@ def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
     torch.save({"model": {"w": torch.zeros(3)}}, good)
     truncated.write_bytes(good.read_bytes()[:40])
     (run / "checkpoint.pt").write_bytes(truncated.read_bytes())   # --resume on a truncated checkpoint
-    res = subprocess.run([sys.executable, "-m", "i2pbench.cli", "train", "teacher", "--data", data, "--out", str(run),
-                          "--resume", "--workers", "0"], capture_output=True, text=True, cwd=REPO, timeout=300)
+    res = cli("train", "teacher", "--data", data, "--out", run, "--resume", "--workers", "0")
     assert res.returncode == 2 and "not a readable training checkpoint" in res.stdout, res.stdout + res.stderr
     with pytest.raises(ValueError, match="not a readable"):
         load_checkpoint(truncated, "cpu")

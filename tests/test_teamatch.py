@@ -159,8 +159,8 @@ def test_corrected_readings_give_the_regulariser_a_signal(real_mini):
     ckpt = str(__import__("conftest").REPO / "checkpoints" / "teacher-cpu-7scenes-mini.pt")
     # the pose gate off: this 654-step teacher registers nothing (RR 0), so its RANSAC start is a
     # chance consensus and the default gate rightly cuts L_pose (checked at the end)
-    fixed = diagnose(ckpt, str(real_mini.out), 1, {"pose_min_inlier_ratio": 0.0}, threads=2)[0]
-    literal = diagnose(ckpt, str(real_mini.out), 1, {"ablation": "reading=literal"}, threads=2)[0]
+    fixed = diagnose(ckpt, str(real_mini.out), 1, {"pose_min_inlier_ratio": 0.0}, threads=1)[0]
+    literal = diagnose(ckpt, str(real_mini.out), 1, {"ablation": "reading=literal"}, threads=1)[0]
     assert fixed["target_var"] > 100 * literal["target_var"] and fixed["target_var"] > 1e-4
     assert fixed["in_gt_pair_share"] < 0.6 < 0.9 < literal["in_gt_pair_share"]
     # every term reaches the teacher (a random teacher has no inlier candidates, q = 0, so the
@@ -170,7 +170,7 @@ def test_corrected_readings_give_the_regulariser_a_signal(real_mini):
     assert fixed["p_std"] > 1.5 * literal["p_std"]
     for key in ("r2", "softir", "mean_q"):
         assert np.isfinite(fixed[key])
-    gated = diagnose(ckpt, str(real_mini.out), 1, {}, threads=2)[0]
+    gated = diagnose(ckpt, str(real_mini.out), 1, {}, threads=1)[0]
     assert gated["pose_gated"] == 1 and gated["grad_pose"] == 0.0
     assert gated["grad_corr"] == pytest.approx(fixed["grad_corr"]) and gated["grad_inlier"] > 1e-4
 

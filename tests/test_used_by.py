@@ -16,7 +16,7 @@ runner = CliRunner()
 @pytest.fixture
 def workdir(tiny_synthetic, tmp_path, monkeypatch):
     """A fresh working folder holding one prepared folder, data/synthetic (the tiny card)."""
-    shutil.copytree(tiny_synthetic[2].out, tmp_path / "data" / "synthetic")
+    shutil.copytree(tiny_synthetic[2].out, tmp_path / "data" / "synthetic", ignore=shutil.ignore_patterns("cache"))
     monkeypatch.chdir(tmp_path)
     return tmp_path
 
@@ -45,7 +45,7 @@ def test_a_learned_matcher_gets_the_zoo_default_for_the_card(workdir):
 
 
 def test_several_or_no_prepared_folders(workdir, tiny_synthetic):
-    shutil.copytree(tiny_synthetic[2].out, workdir / "data" / "other")
+    shutil.copytree(tiny_synthetic[2].out, workdir / "data" / "other", ignore=shutil.ignore_patterns("cache"))
     res = runner.invoke(app, ["eval", "--matcher", "oracle"])
     assert res.exit_code == 2 and "several prepared folders" in res.output and "data/other" in res.output
     assert not (workdir / "runs").exists()

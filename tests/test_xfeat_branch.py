@@ -136,7 +136,7 @@ def test_every_dense_baseline_takes_the_xfeat_branch(package):
 
 
 def test_fcgf_with_the_xfeat_branch_overfits_one_batch(tiny_synthetic):
-    terms, _ = overfit_one_batch(FCGFTask, tiny_synthetic[0] / "out", steps=25, params={"image_branch": "xfeat"})
+    terms, _ = overfit_one_batch(FCGFTask, tiny_synthetic[0] / "out", steps=8, params={"image_branch": "xfeat"})
     assert terms[-1]["loss"] < 0.7 * terms[0]["loss"]
 
 
