@@ -389,9 +389,14 @@ def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
         assert res.returncode == 2 and "never unpickles" in res.stdout, (cmd[0], res.stdout + res.stderr)
         assert "Traceback" not in res.stdout + res.stderr
     assert not marker.exists()
-    # the shipped checkpoints load with the weights-only loader as they are
-    for shipped in sorted((REPO / "checkpoints").glob("*.pt")):
-        model, ck = load_checkpoint(shipped, "cpu")
+    # the shipped teacher-family checkpoints load with the weights-only loader as they are (the
+    # baselines' files load into their own models: tests/test_zoo.py)
+    from i2pbench.zoo import load_zoo
+
+    shipped = [e.path for e in load_zoo().values() if e.matcher in ("teacher", "teamatch")]
+    assert len(shipped) >= 8
+    for path in shipped:
+        model, ck = load_checkpoint(path, "cpu")
         assert ck["format"] and sum(p.numel() for p in model.parameters()) > 1e6
     truncated = tmp_path / "trunc.pt"
     good = tmp_path / "good.pt"
