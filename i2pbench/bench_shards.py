@@ -4,7 +4,7 @@ shard processes running at the same time, each run then scored by ``i2pbench eva
 Prints, per configuration: wall time of the predictions, pairs per second, the peak resident
 memory of the largest process, the evaluation's wall time, and the speed-up of the sharded
 predictions; then checks that the two runs' per-pair results are equal (every column of
-``results.csv`` but the three timing / memory columns). Every step is the command a user runs
+``results.csv`` but the timing / memory columns). Every step is the command a user runs
 (``i2pbench predict [--shard i/N]``, ``i2pbench evaluate --run``), started as a subprocess with
 ``OMP_NUM_THREADS`` set, so the figures are what those commands cost. The runs are kept under
 ``--out`` (``single/`` and ``sharded/``) with ``bench-shards.json``.
@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-TIMING_COLUMNS = ("matcher_time_s", "peak_mem_mb", "harness_time_s")
+TIMING_COLUMNS = ("matcher_time_s", "peak_mem_mb", "peak_rss_mb", "harness_time_s")
 
 
 class BenchError(ValueError):

@@ -191,7 +191,8 @@ def score_pair(run: Path, pairs: PreparedPairs, k: int, s: dict, patch_cache: Pa
             status, error = "bad_input", str(exc)
     if status == "ok":
         row |= {"status": "ok", "error": "", **evaluate_pair(corr, pair, target, s, pairs.protocol, patch_cache),
-                "matcher_time_s": pinfo["time_s"], "peak_mem_mb": pinfo["peak_mem_mb"]}
+                "matcher_time_s": pinfo["time_s"], "peak_mem_mb": pinfo["peak_mem_mb"],
+                "peak_rss_mb": pinfo["peak_rss_mb"]}
     else:
         row |= {"status": status, **failed_row(s["ransac_seeds"]), "error": error}
     row["harness_time_s"] = time.perf_counter() - t0
@@ -266,6 +267,7 @@ def evaluate(run: str | Path, solver: str = "opencv", ransac_seeds: int = 1, sho
         "pairs": int(len(df)), "status": {k: int(v) for k, v in df["status"].value_counts().items()},
         "matcher_time_s_median": float(df["matcher_time_s"].median()) if df["matcher_time_s"].notna().any() else None,
         "peak_mem_mb_max": float(df["peak_mem_mb"].max()) if df["peak_mem_mb"].notna().any() else None,
+        "peak_rss_mb_max": float(df["peak_rss_mb"].max()) if df["peak_rss_mb"].notna().any() else None,
         "harness_time_s_median": float(df["harness_time_s"].median()),
         "aggregate": headline.aggregate,
     } | aggregate(df)

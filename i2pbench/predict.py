@@ -6,6 +6,8 @@ Run folder::
                                           params, checkpoint sha256, git revision, package versions)
     RUN/predictions/<pair_id>.npz         pixels (M, 2) (x, y), points (M, 3), scores (M,), extra_* arrays,
                                           time_s (matcher only; CUDA-synchronised on GPU), peak_mem_mb
+                                          (CUDA peak on GPU, traced Python heap on CPU), peak_rss_mb
+                                          (the process's peak resident set while matching; Linux)
     RUN/predictions/<pair_id>.error.json  a pair whose matcher raised (counted as failed by evaluate)
 
 Each ``.npz`` is written to a temporary name and renamed, so a killed run leaves no truncated file
@@ -69,11 +71,13 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def save_prediction(path: Path, corr: Correspondences, time_s: float, peak_mem_mb: float) -> None:
+def save_prediction(path: Path, corr: Correspondences, time_s: float, peak_mem_mb: float,
+                    peak_rss_mb: float = float("nan")) -> None:
     buf = io.BytesIO()
     extras = {f"extra_{k}": np.asarray(v) for k, v in corr.extras.items()}
     np.savez(buf, pixels=corr.pixels, points=corr.points, scores=corr.scores,
-             time_s=np.float64(time_s), peak_mem_mb=np.float64(peak_mem_mb), **extras)
+             time_s=np.float64(time_s), peak_mem_mb=np.float64(peak_mem_mb), peak_rss_mb=np.float64(peak_rss_mb),
+             **extras)
     atomic_write_bytes(path, buf.getvalue())
 
 
@@ -85,7 +89,9 @@ def load_prediction(path: Path) -> tuple[Correspondences, dict]:
             raise ValueError(f"{path}: missing arrays {missing}")
         corr = Correspondences(z["pixels"], z["points"], z["scores"],
                                {k[6:]: z[k] for k in z.files if k.startswith("extra_")}).check()
-        info = {"time_s": float(z["time_s"]), "peak_mem_mb": float(z["peak_mem_mb"])}
+        info = {"time_s": float(z["time_s"]), "peak_mem_mb": float(z["peak_mem_mb"]),
+                # predictions made before the resident set was recorded have none
+                "peak_rss_mb": float(z["peak_rss_mb"]) if "peak_rss_mb" in z.files else float("nan")}
     return corr, info
 
 
@@ -103,7 +109,33 @@ def run_config(data: Path, split: str, occlusion: float, matcher: str, params: d
     }
 
 
+def reset_peak_rss() -> bool:
+    """Start a new peak of this process's resident set (Linux: "5" to /proc/self/clear_refs resets
+    VmHWM). False where that is not possible (another OS, a locked-down /proc)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set since the last :func:`reset_peak_rss` (VmHWM, MiB); NaN
+    where /proc/self/status has none. Unlike tracemalloc it sees torch's allocations."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
 def _timed_match(matcher, pair, target, device: str):
+    """(correspondences, seconds, peak_mem_mb, peak_rss_mb) of one ``match`` call."""
+    rss_ok = reset_peak_rss()
     sync = None
     if device.startswith("cuda"):
         import torch
@@ -123,7 +155,7 @@ def _timed_match(matcher, pair, target, device: str):
         import torch
 
         peak = torch.cuda.max_memory_allocated()
-    return corr, elapsed, peak / 2**20
+    return corr, elapsed, peak / 2**20, peak_rss_mb() if rss_ok else float("nan")
 
 
 def predict(
@@ -194,9 +226,9 @@ def predict(
                     path.unlink()
             try:
                 pair, target = pairs.load(k)
-                corr, elapsed, peak_mb = _timed_match(m, pair, target, device)
+                corr, elapsed, peak_mb, rss_mb = _timed_match(m, pair, target, device)
                 corr.check()
-                save_prediction(path, corr, elapsed, peak_mb)
+                save_prediction(path, corr, elapsed, peak_mb, rss_mb)
                 if err.is_file():
                     err.unlink()
             except Exception as exc:

@@ -210,17 +210,23 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
         ckpt = es[0].summary["matcher"].get("checkpoint")
         rows.append((_row_name(es[0]), [mos(es, "rr"), cell(es, lambda e: e.summary.get("matcher_time_s_median"), 1000.0),
                                         _checkpoint_weights_m(ckpt), _checkpoint_mb(ckpt),
+                                        cell(es, lambda e: e.summary.get("peak_rss_mb_max"), 1.0),
                                         cell(es, lambda e: e.summary.get("peak_mem_mb_max"), 1.0),
                                         cell(es, lambda e: training_hours(e.summary["matcher"].get("checkpoint")),
                                              1.0)],
                      es[0].oracle))
     save("table9_efficiency.tex", _table(f"Efficiency, {_tex_escape(proto_txt)}: RR (\\%), median matcher time per "
                                          "pair (ms), weights (millions of values in the checkpoint), model size "
-                                         "(MB), peak memory (MB; CUDA peak on GPU, traced Python/numpy heap on CPU), "
-                                         "training (summed step time of the checkpoint's whole training chain, "
-                                         "hours).",
-                                         "tab:efficiency", ["RR", "Time", "Weights", "Size", "Memory", "Train (h)"],
-                                         rows, ["max", "min", "", "min", "min", ""], [1, 1, 2, 1, 1, 2], dagger))
+                                         "(MB), RSS: the largest peak resident set of the predicting process while "
+                                         "matching a pair (MB: weights, activations and data; -- for predictions "
+                                         "made before it was recorded), Heap: peak memory of the match (MB; CUDA "
+                                         "peak on GPU, traced Python/numpy heap on CPU, which misses torch's CPU "
+                                         "tensors), training (summed step time of the checkpoint's whole training "
+                                         "chain, hours).",
+                                         "tab:efficiency", ["RR", "Time", "Weights", "Size", "RSS", "Heap",
+                                                            "Train (h)"],
+                                         rows, ["max", "min", "", "min", "min", "min", ""], [1, 1, 2, 1, 0, 1, 2],
+                                         dagger))
     if delta_against is not None:
         save("table_delta.tex", delta_table(runs, methods, levels, delta_against, proto_txt, boot))
     if figures:

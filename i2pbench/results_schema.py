@@ -59,7 +59,8 @@ COLUMNS: tuple[Column, ...] = (
     Column("pnp_failures", 0, help="RANSAC repeats without a pose"),
     Column("pnp_failure", "", help="reason of the first"),
     Column("matcher_time_s", NAN, help="matcher wall time (seconds)"),
-    Column("peak_mem_mb", NAN, help="peak memory of the prediction (MB)"),
+    Column("peak_mem_mb", NAN, help="peak memory of the prediction (MB; CUDA peak on GPU, traced Python heap on CPU)"),
+    Column("peak_rss_mb", NAN, help="peak resident set of the predicting process while matching (MB; Linux)"),
     Column("harness_time_s", NAN, help="loading and evaluation wall time (seconds)"),
 )
 BY_NAME = {c.name: c for c in COLUMNS}

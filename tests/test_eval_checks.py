@@ -270,3 +270,50 @@ def test_report_quotes_the_evaluation_it_is_asked_for_after_eval_evaluate_eval(t
     pred.write_bytes(pred.read_bytes())
     assert runner.invoke(app, ["evaluate", "--run", str(run)]).exit_code == 0
     assert (one / "results.csv").stat().st_mtime_ns != stamp
+
+
+def test_peak_memory_of_a_match_sees_torch_tensors_and_reaches_table_9(tiny_synthetic, tmp_path):
+    """A matcher that holds a 256 MiB torch tensor while matching: the resident-set peak sees it,
+    the traced heap (tracemalloc) does not; results.csv, the summary and Table 9 carry the former."""
+    import pandas as pd
+
+    from i2pbench.matcher import Matcher
+    from i2pbench.predict import peak_rss_mb, reset_peak_rss
+    from i2pbench.report import write_report
+    from i2pbench.types import Correspondences
+
+    if not reset_peak_rss() or not np.isfinite(peak_rss_mb()):
+        pytest.skip("no resettable resident-set peak here (/proc/self/clear_refs)")
+
+    class Hungry(Matcher):
+        name = "hungry"
+        mib = 256
+
+        def match(self, pair):
+            if self.mib:
+                big = torch.ones(self.mib * 2**18)          # float32: mib MiB, touched
+                assert float(big[-1]) == 1.0
+                del big
+            return Correspondences(np.zeros((4, 2), np.float32), pair.points[:4].astype(np.float32),
+                                   np.ones(4, np.float32))
+
+    class Light(Hungry):
+        name = "light"
+        mib = 0
+
+    data = tiny_synthetic[2].out
+    run = predict(data, Hungry(), tmp_path / "run", show_progress=False)
+    ev = evaluate(run, show_progress=False)
+    df = pd.read_csv(ev / "results.csv")
+    # after the hungry run: without the reset the light one would report the hungry peak
+    light = pd.read_csv(evaluate(predict(data, Light(), tmp_path / "light", show_progress=False),
+                                 show_progress=False) / "results.csv")
+    assert (df["peak_mem_mb"] < 64).all(), df["peak_mem_mb"]                 # tracemalloc misses the tensor
+    # the peak is per match (reset before each): 256 MiB above a matcher that allocates nothing
+    assert df["peak_rss_mb"].min() > light["peak_rss_mb"].max() + 200, (df["peak_rss_mb"], light["peak_rss_mb"])
+    s = json.loads((ev / "summary.json").read_text())
+    assert s["peak_rss_mb_max"] == pytest.approx(df["peak_rss_mb"].max())
+    write_report([(run, "hungry")], tmp_path / "report", figures=False)
+    t9 = (tmp_path / "report" / "table9_efficiency.tex").read_text()
+    row = next(line for line in t9.splitlines() if line.startswith("hungry"))
+    assert f"{s['peak_rss_mb_max']:.0f}" in row and "RSS" in t9
