@@ -2,7 +2,8 @@
 shard processes running at the same time, each run then scored by ``i2pbench evaluate``.
 
 Prints, per configuration: wall time of the predictions, pairs per second, the peak resident
-memory of the largest process, the evaluation's wall time, and the speed-up of the sharded
+memory of a predicting process while matching (the largest ``peak_rss_mb`` of its pairs), the
+evaluation's wall time, and the speed-up of the sharded
 predictions; then checks that the two runs' per-pair results are equal (every column of
 ``results.csv`` but the timing / memory columns). Every step is the command a user runs
 (``i2pbench predict [--shard i/N]``, ``i2pbench evaluate --run``), started as a subprocess with
@@ -71,6 +72,17 @@ def per_pair_results(run: Path) -> list[dict]:
         return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
 
 
+def max_match_rss_mb(run: Path) -> float | None:
+    """The largest ``peak_rss_mb`` of the run's pairs: the predicting processes' peak resident set
+    while matching (``predict`` resets the peak before each pair, so ``wait4``'s figure for a
+    predict process covers only its last pair)."""
+    (results,) = sorted(Path(run).glob("eval-*/results.csv"))
+    with open(results, newline="") as fh:
+        values = [float(r["peak_rss_mb"]) for r in csv.DictReader(fh) if r.get("peak_rss_mb") not in (None, "")]
+    values = [v for v in values if v == v]   # NaN where the OS gives no resettable peak
+    return max(values) if values else None
+
+
 def _cache_files(data: Path) -> int:
     folder = Path(data) / "cache" / "patch-gt"
     return sum(1 for _ in folder.glob("*.npz")) if folder.is_dir() else 0
@@ -110,8 +122,10 @@ def bench_shards(matcher: str, data: Path, out: Path, shards: int = 2, threads: 
         ev = run_at_once([_cli("evaluate", "--run", str(run))], env, out / "logs" / f"{name}-evaluate")
         rows = per_pair_results(run)
         runs[name] = rows
+        rss = max_match_rss_mb(run)
         figures[name] = {"processes": len(commands), "pairs": len(rows), "predict_wall_s": pred["wall_s"],
-                         "pairs_per_s": len(rows) / pred["wall_s"], "peak_rss_mb": pred["peak_rss_mb"],
+                         "pairs_per_s": len(rows) / pred["wall_s"],
+                         "peak_rss_mb": rss if rss is not None else pred["peak_rss_mb"],
                          "evaluate_wall_s": ev["wall_s"], "evaluate_peak_rss_mb": ev["peak_rss_mb"],
                          "patch_cache_files_before_evaluate": cached}
     figures["speedup"] = figures["single"]["predict_wall_s"] / figures["sharded"]["predict_wall_s"]
