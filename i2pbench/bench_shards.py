@@ -115,7 +115,7 @@ def bench_shards(matcher: str, data: Path, out: Path, shards: int = 2, threads: 
             ("single", [_cli(*predict, "--out", str(out / "single"))]),
             ("sharded", [_cli(*predict, "--out", str(out / "sharded"), "--shard", f"{i}/{shards}")
                          for i in range(shards)])):
-        say(f"[bench shards] {name}: {len(commands)} process(es) x {threads} thread(s) ...")
+        say(f"bench shards: {name}, {len(commands)} process(es) x {threads} thread(s) ...")
         pred = run_at_once(commands, env, out / "logs" / f"{name}-predict")
         run = out / name / "occlusion-0.00"
         cached = _cache_files(data)
