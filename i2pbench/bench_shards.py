@@ -63,22 +63,30 @@ def run_at_once(commands: list[list[str]], env: dict, log_dir: Path) -> dict:
     return {"wall_s": time.perf_counter() - start, "peak_rss_mb": peak_kb / 1024.0}
 
 
-def per_pair_results(run: Path) -> list[dict]:
-    """The rows of the run's one evaluation's ``results.csv``, minus the timing columns."""
+def results_rows(run: Path) -> list[dict]:
+    """Every row of the run's one evaluation's ``results.csv`` (values as text)."""
     evals = sorted(Path(run).glob("eval-*/results.csv"))
     if len(evals) != 1:
         raise BenchError(f"{run}: expected one evaluation, found {len(evals)}")
     with open(evals[0], newline="") as fh:
-        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
+        return list(csv.DictReader(fh))
 
 
-def max_match_rss_mb(run: Path) -> float | None:
-    """The largest ``peak_rss_mb`` of the run's pairs: the predicting processes' peak resident set
-    while matching (``predict`` resets the peak before each pair, so ``wait4``'s figure for a
-    predict process covers only its last pair)."""
-    (results,) = sorted(Path(run).glob("eval-*/results.csv"))
-    with open(results, newline="") as fh:
-        values = [float(r["peak_rss_mb"]) for r in csv.DictReader(fh) if r.get("peak_rss_mb") not in (None, "")]
+def without_timing(rows: list[dict]) -> list[dict]:
+    """The rows minus the timing / memory columns: what two runs of one matcher must share."""
+    return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
+
+
+def per_pair_results(run: Path) -> list[dict]:
+    """The rows of the run's one evaluation's ``results.csv``, minus the timing columns."""
+    return without_timing(results_rows(run))
+
+
+def max_match_rss_mb(rows: list[dict]) -> float | None:
+    """The largest ``peak_rss_mb`` of the pairs: the predicting processes' peak resident set while
+    matching (``predict`` resets the peak before each pair, so ``wait4``'s figure for a predict
+    process covers only its last pair)."""
+    values = [float(r["peak_rss_mb"]) for r in rows if r.get("peak_rss_mb") not in (None, "")]
     values = [v for v in values if v == v]   # NaN where the OS gives no resettable peak
     return max(values) if values else None
 
@@ -120,9 +128,10 @@ def bench_shards(matcher: str, data: Path, out: Path, shards: int = 2, threads: 
         run = out / name / "occlusion-0.00"
         cached = _cache_files(data)
         ev = run_at_once([_cli("evaluate", "--run", str(run))], env, out / "logs" / f"{name}-evaluate")
-        rows = per_pair_results(run)
+        all_columns = results_rows(run)   # read once: the comparison and the memory figure
+        rows = without_timing(all_columns)
         runs[name] = rows
-        rss = max_match_rss_mb(run)
+        rss = max_match_rss_mb(all_columns)
         figures[name] = {"processes": len(commands), "pairs": len(rows), "predict_wall_s": pred["wall_s"],
                          "pairs_per_s": len(rows) / pred["wall_s"],
                          "peak_rss_mb": rss if rss is not None else pred["peak_rss_mb"],
