@@ -41,7 +41,7 @@ REPORTED = {
 # own test views are other frames of that kitchen
 _KITCHEN = [("FCGF-2D3D", 22.5, 87.7, 79.0), ("P2-Net", 32.8, 92.2, 85.2), ("Predator-2D3D", 22.2, 80.6, 62.6),
             ("2D3D-MATR", 52.5, 95.9, 86.1), ("Diff2I2P", 54.2, 96.2, 90.2), ("TeaMatch", 55.1, 96.7, 92.2)]
-for _card in ("7scenes-mini", "7scenes-mini-q5", "7scenes-far"):
+for _card in ("7scenes-mini", "7scenes-mini-q5", "7scenes-far", "7scenes-far-q5"):
     REPORTED[_card] = [(f"{m} (reported, Kitchen)", {"ir": ir, "fmr": fmr, "rr": rr}) for m, ir, fmr, rr in _KITCHEN]
 
 
