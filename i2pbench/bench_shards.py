@@ -77,11 +77,6 @@ def without_timing(rows: list[dict]) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in rows]
 
 
-def per_pair_results(run: Path) -> list[dict]:
-    """The rows of the run's one evaluation's ``results.csv``, minus the timing columns."""
-    return without_timing(results_rows(run))
-
-
 def max_match_rss_mb(rows: list[dict]) -> float | None:
     """The largest ``peak_rss_mb`` of the pairs: the predicting processes' peak resident set while
     matching (``predict`` resets the peak before each pair, so ``wait4``'s figure for a predict

@@ -142,12 +142,12 @@ def test_killed_eval_resumes_and_truncated_npz_is_redone(many_pairs, tmp_path):
 def test_two_shards_merge_to_the_single_process_result(tiny_synthetic, tmp_path):
     """`i2pbench bench shards`: one `predict` process, then two `predict --shard i/2` at once, each
     run scored by `evaluate`; the merged run equals the single one pair by pair."""
-    from i2pbench.bench_shards import BenchError, bench_shards, per_pair_results
+    from i2pbench.bench_shards import BenchError, bench_shards, results_rows
 
     data = tiny_synthetic[2].out
     f = bench_shards("oracle", data, tmp_path / "b", shards=2, params=["outlier_ratio=0.5"])
     single, merged = (tmp_path / "b" / name / "occlusion-0.00" for name in ("single", "sharded"))
-    assert f["identical"] and f["single"]["pairs"] == f["sharded"]["pairs"] == len(per_pair_results(single)) >= 3
+    assert f["identical"] and f["single"]["pairs"] == f["sharded"]["pairs"] == len(results_rows(single)) >= 3
     assert f["sharded"]["processes"] == 2 and f["single"]["peak_rss_mb"] > 10 and f["speedup"] > 0
     assert len(list((merged / "predictions").glob("*.npz"))) == f["single"]["pairs"]
     a, b = summary(next(single.glob("eval-*"))), summary(next(merged.glob("eval-*")))

@@ -123,8 +123,9 @@ def test_generalisation_cards_keep_their_test_views_away_from_training():
     far = load_protocol("7scenes-far").split.frame_ranges[0]
     assert far.scene == "redkitchen" and far.test[0] - far.train[1] >= 151 and far.val is None
     far_q5, far_card = load_protocol("7scenes-far-q5"), load_protocol("7scenes-far")
-    assert far_q5.split == far_card.split and far_q5.pairs.train_query_stride == 5   # more train queries, same views
-    assert far_q5.pairs == replace(far_card.pairs, train_query_stride=5) and far_q5.evaluation == far_card.evaluation
+    # more train queries, the same views, pair rule and scoring
+    assert far_q5.split == far_card.split and far_q5.evaluation == far_card.evaluation
+    assert far_q5.pairs == replace(far_card.pairs, train_query_stride=5)
     train = load_protocol("synthetic-train")
     unseen = load_protocol("synthetic-unseen")
     test_only = [f"room{i:02d}" for i in range(train.synthetic.scenes - train.synthetic.test_scenes,
