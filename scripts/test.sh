@@ -14,5 +14,6 @@ fi
 export I2PBENCH_REQUIRE_LATEX=1
 .venv/bin/ruff check .            # the lint rules of pyproject.toml [tool.ruff]
 # two workers (pytest-xdist), each test file on one of them (its module fixtures built once); the
-# session fixtures (rendered and prepared data) are built by each worker
+# session fixtures (rendered and prepared data) are built once and shared by both workers through a
+# file lock (tests/conftest.py: built_once)
 exec .venv/bin/python -m pytest -q -n 2 --dist loadfile "$@"
