@@ -129,3 +129,23 @@ def test_train_then_evaluate_through_the_harness(tiny_synthetic, tmp_path):
     run = json.loads((tmp_path / "ev" / "occlusion-0.00" / "run.json").read_text())
     assert run["config"]["matcher"]["name"] == "fcgf-2d3d" and run["query_depth"] is True
     assert not list((tmp_path / "ev" / "occlusion-0.00" / "predictions").glob("*.error.json"))
+
+
+def test_mutual_nearest_breaks_ties_by_the_first_index_as_argmax():
+    g = torch.Generator().manual_seed(1)
+    base = torch.nn.functional.normalize(torch.randn(40, 8, generator=g), dim=1)
+    a = torch.cat([base, base[:25]])        # pixels 40-64 repeat pixels 0-24: every column max is tied
+    b = torch.cat([base[:30], base[:10]])   # points 30-39 repeat points 0-9: every row max is tied
+    i, j, _ = mutual_nearest(a, b, chunk=16)
+    sim = a @ b.T
+    rb, cb = sim.argmax(1), sim.argmax(0)
+    want = {(int(p), int(rb[p])) for p in range(len(a)) if int(cb[rb[p]]) == p}
+    assert {(int(x), int(y)) for x, y in zip(i, j)} == want
+    assert want == {(p, p) for p in range(30)}      # the first copy of each tied pixel and point
+
+
+def test_mutual_nearest_refuses_non_finite_descriptors():
+    a = torch.ones(4, 3)
+    a[2, 1] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        mutual_nearest(a, torch.ones(5, 3))
