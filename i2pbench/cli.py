@@ -971,6 +971,26 @@ def bench_shards_cmd(
         _fail(str(exc))
 
 
+@bench_app.command("matchers")
+def bench_matchers_cmd(
+    data: Path = typer.Option(..., help="prepared folder (e.g. data/7scenes-mini)"),
+    model: list[str] = typer.Option(..., help="a zoo model name, or MATCHER:CHECKPOINT (repeatable)"),
+    pairs: int = typer.Option(10, help="pairs, spread evenly over the split"),
+    threads: int = typer.Option(1, help="torch threads"),
+    split: str = typer.Option("test", help="train, val or test"),
+    out: Optional[Path] = typer.Option(None, help="also write the figures to this JSON file"),
+):
+    """Matcher time per pair of several models on the same pairs, model after model within each
+    pair (one process, one warm-up match each): the comparison Table 9's separate evaluations
+    cannot give."""
+    from .bench_matchers import BenchMatchersError, bench_matchers
+
+    try:
+        bench_matchers(data, model, pairs, threads, console, split, out)
+    except BenchMatchersError as exc:
+        _fail(str(exc))
+
+
 @bench_app.command("prepare")
 def bench_prepare(
     raw: Path = typer.Option(..., help="raw 7-Scenes-layout root"),
