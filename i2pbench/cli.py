@@ -799,16 +799,17 @@ def experiment_run_cmd(
                                       "run the same command again to continue"),
     parallel: int = typer.Option(1, help="arms trained at once (give each threads = 1 on 2 cores)"),
     dry_run: bool = typer.Option(False, help="print the commands and run nothing"),
+    arm: list[str] = typer.Option([], help="only this arm: trained, evaluated and reported alone (repeatable)"),
 ):
     """Train every arm and seed of an experiment (resumable), evaluate, and report (runs/<name>/)."""
     import subprocess
 
-    from .experiment import ExperimentError, load_experiment, run_experiment
+    from .experiment import ExperimentError, load_experiment, run_experiment, select_arms
 
     if parallel < 1 or not (0 <= time_budget < float("inf")):
         _fail("--parallel must be >= 1 and --time-budget a number of minutes >= 0")
     try:
-        exp = load_experiment(file)
+        exp = select_arms(load_experiment(file), arm)
         finished = run_experiment(exp, time_budget, parallel, dry_run, echo=lambda t: console.print(escape(t),
                                                                                                     soft_wrap=True))
     except ExperimentError as exc:

@@ -36,7 +36,7 @@ Every step is a command of its own (``i2pbench train ... --resume``, ``i2pbench 
 finished training is recognised by its ``model.pt`` (trained to ``max_steps``), evaluations
 resume from their cached predictions. ``--time-budget`` bounds the training minutes of one
 invocation; ``--parallel N`` trains up to N arms at once (give each ``threads = 1`` on a
-two-core machine). Ablation names are checked by the trainer itself (``--ablation``).
+two-core machine); ``--arm NAME`` (repeatable) runs only the named arms. Ablation names are checked by the trainer itself (``--ablation``).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ import shlex
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import tomllib
@@ -255,6 +255,32 @@ def report_command(exp: Experiment, card: tuple | None = None) -> list[str]:
     return cmd
 
 
+def select_arms(exp: Experiment, names: list[str]) -> Experiment:
+    """The experiment restricted to the arms ``names`` (all of them when empty): they are trained,
+    evaluated and reported alone, in ``runs/<experiment>/`` as always. An unknown name is refused
+    with the arms there are; an arm that starts from another (``init = "arm:NAME"``) needs that arm
+    selected too or already trained."""
+    if not names:
+        return exp
+    known = [a.name for a in exp.arms]
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ExperimentError(f"{exp.source}: no arm {', '.join(unknown)}; its arms: {', '.join(known)}")
+    chosen = [a for a in exp.arms if a.name in names]
+    by_name = {a.name: a for a in exp.arms}
+    for arm in chosen:
+        parent = arm.init[4:] if arm.init.startswith("arm:") else ""
+        if parent and parent not in names:
+            missing = [s for s in arm.seeds if trained_steps(by_name[parent].run_dir(exp.root, s)) < by_name[parent].max_steps]
+            if missing:
+                raise ExperimentError(f"{exp.source}: arm {arm.name} starts from arm {parent}, which is not "
+                                      f"selected and not trained (seeds {missing}); add --arm {parent}")
+    report = dict(exp.report)
+    if report.get("delta_against") not in (None, *names):
+        del report["delta_against"]   # its reference arm is not in this run's report
+    return replace(exp, arms=chosen, report=report)
+
+
 def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int = 1, dry_run: bool = False,
                    echo=print) -> bool:
     """Train every arm and seed (up to ``parallel`` at once, an arm after the arm it starts from),
@@ -267,6 +293,9 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
         return trained_steps(arm.run_dir(exp.root, seed)) >= arm.max_steps
 
     finished = {(a.name, s) for a, s in jobs if done(a, s)}   # read once, then kept as runs end
+    # an arm's start may lie outside a selection (select_arms checked that it is trained)
+    finished |= {(a.init[4:], s) for a, s in jobs if a.init.startswith("arm:")
+                 and a.init[4:] not in {b.name for b in exp.arms}}
 
     def ready(arm: Arm, seed: int) -> bool:
         return not arm.init.startswith("arm:") or (arm.init[4:], seed) in finished

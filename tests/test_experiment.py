@@ -142,3 +142,27 @@ def test_mix_and_several_evaluation_cards_reach_the_commands(tmp_path):
         text = 'name = "b"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\nseeds = [1]\nmax_steps = 2\n'
         with pytest.raises(ExperimentError, match=message):
             load_experiment(_write(tmp_path / "bad.toml", text + bad + "\n"))
+
+
+def test_arm_selection_runs_only_the_named_arms(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    from i2pbench.experiment import select_arms
+
+    text = ('name = "sel"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\nseeds = [1]\nmax_steps = 2\n'
+            '[[arm]]\nname = "b"\ntrainer = "teacher"\ndata = "d"\nseeds = [1]\nmax_steps = 2\n'
+            '[[arm]]\nname = "c"\ntrainer = "teamatch"\ndata = "d"\nseeds = [1]\nmax_steps = 2\ninit = "arm:a"\n'
+            '[report]\ndelta_against = "a"\n')
+    exp = load_experiment(_write(tmp_path / "sel.toml", text))
+    assert select_arms(exp, []) is exp
+    only_b = select_arms(exp, ["b"])
+    assert [a.name for a in only_b.arms] == ["b"] and "delta_against" not in only_b.report
+    res = runner.invoke(app, ["experiment", "run", str(tmp_path / "sel.toml"), "--arm", "b", "--dry-run"])
+    assert res.exit_code == 0, res.output
+    trains = [line for line in res.output.splitlines() if " train " in line]
+    assert len(trains) == 1 and "runs/sel/b-s1" in trains[0]
+    assert "runs/sel/eval/a-s1" not in res.output and "runs/sel/eval/b-s1" in res.output
+    with pytest.raises(ExperimentError, match="no arm zz; its arms: a, b, c"):
+        select_arms(exp, ["zz"])
+    with pytest.raises(ExperimentError, match="starts from arm a, which is not selected"):
+        select_arms(exp, ["c"])
+    assert [a.name for a in select_arms(exp, ["a", "c"]).arms] == ["a", "c"]
