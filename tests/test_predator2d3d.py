@@ -96,7 +96,7 @@ def test_keypoints_by_score_then_mutual_neighbours(tmp_path):
         create_matcher("predator-2d3d", num_keypionts=10)
 
 
-def test_train_then_evaluate_through_the_harness(tiny_synthetic, tmp_path):
+def test_train_then_evaluate_through_the_harness(tiny_synthetic, tmp_path, capsys):
     data = tiny_synthetic[0] / "out"
     cmd = [sys.executable, "-m", "i2pbench.cli", "train", "predator-2d3d", "--data", str(data), "--out",
            str(tmp_path / "run"), "--param", "max_points_train=1500", "--param", "max_points_test=1500",
@@ -105,6 +105,24 @@ def test_train_then_evaluate_through_the_harness(tiny_synthetic, tmp_path):
     assert tr.returncode == 0, tr.stdout + tr.stderr
     log = (tmp_path / "run" / "train_log.csv").read_text().splitlines()[0].split(",")
     assert {"descriptor", "overlap", "matchability"} <= set(log)
+    # the loss-term gradient probe on the run: the descriptor loss never reaches the score heads,
+    # the score losses do; a run.json that no longer describes the checkpoint is refused
+    from i2pbench_matchers.loss_gradients import main as probe
+
+    assert probe(["--run", str(tmp_path / "run"), "--samples", "1"]) == 0
+    rows = {line.split("|")[1].strip(): [float(x) for x in line.split("|")[2:5]]
+            for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "\\|g\\|" not in line}
+    assert set(rows) >= {"img_backbone", "pcd_backbone", "bottleneck", "img_heads", "pcd_heads"}
+    assert rows["img_heads"][0] == 0.0 and rows["img_heads"][1] > 0 and rows["pcd_heads"][2] > 0
+    assert all(v[0] > 0 for k, v in rows.items() if k.endswith("backbone"))
+    meta = json.loads((tmp_path / "run" / "run.json").read_text())
+    meta["config"]["loss"]["overlap_weight"] = 2.0
+    (tmp_path / "run" / "run.json").write_text(json.dumps(meta))
+    with pytest.raises(SystemExit) as exc:
+        probe(["--run", str(tmp_path / "run")])
+    assert exc.value.code == 2 and "differs from the checkpoint" in capsys.readouterr().err
+    meta["config"]["loss"]["overlap_weight"] = 1.0
+    (tmp_path / "run" / "run.json").write_text(json.dumps(meta))
     ev = subprocess.run([sys.executable, "-m", "i2pbench.cli", "eval", "--matcher", "predator-2d3d", "--checkpoint",
                          str(tmp_path / "run" / "model.pt"), "--data", str(data), "--out", str(tmp_path / "ev")],
                         capture_output=True, text=True, cwd=REPO, timeout=600)
