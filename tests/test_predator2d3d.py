@@ -16,7 +16,7 @@ from i2pbench_matchers.fcgf2d3d.model import DenseDescriptorNet
 from i2pbench_matchers.matr.inputs import build_input
 from i2pbench_matchers.predator2d3d.matcher import PredatorMatcher
 from i2pbench_matchers.predator2d3d.model import PRESETS, PredatorNet
-from i2pbench_matchers.predator2d3d.task import PredatorTask, balanced_bce, overlap_labels
+from i2pbench_matchers.predator2d3d.task import PredatorTask, balanced_bce, overlap_labels, predator_loss
 from scenes import box_scene
 
 from i2pbench.matcher import create_matcher
@@ -76,8 +76,9 @@ def test_overlap_labels_and_the_balanced_bce_by_hand():
 
 
 def test_loss_falls_when_overfitting_one_batch_through_every_head(tiny_synthetic):
-    terms, model = overfit_one_batch(PredatorTask, tiny_synthetic[0] / "out", 10)   # every parameter: a gradient
-    assert terms[-1]["skipped_terms"] == 0
+    # the matchability gate off: every term trains from the first step (every parameter: a gradient)
+    terms, model = overfit_one_batch(PredatorTask, tiny_synthetic[0] / "out", 10, params={"matchability_gate_recall": 0})
+    assert terms[-1]["skipped_terms"] == 0 and all(t["matchability_on"] == 1 for t in terms)
     assert terms[-1]["loss"] < 0.7 * terms[0]["loss"], (terms[0], terms[-1])
     assert terms[-1]["overlap"] < terms[0]["overlap"]
 
@@ -130,3 +131,22 @@ def test_train_then_evaluate_through_the_harness(tiny_synthetic, tmp_path, capsy
     run = json.loads((tmp_path / "ev" / "occlusion-0.00" / "run.json").read_text())
     assert run["config"]["matcher"]["name"] == "predator-2d3d"
     assert not list((tmp_path / "ev" / "occlusion-0.00" / "predictions").glob("*.error.json"))
+
+
+def test_matchability_counts_only_once_the_sample_recall_passes_the_gate(tiny_synthetic):
+    """Predator's schedule: the saliency (matchability) loss joins once the descriptors are decent."""
+    task = PredatorTask(tiny_synthetic[0] / "out", "cpu", {"max_points_train": 2000, "image_hw": (120, 160)})
+    task.load_state(task.prepare_state())
+    batch = task.sample(0, seed=5)
+    torch.manual_seed(0)
+    feats = task.build_model()(*task.forward_inputs(batch, "cpu"))
+    for gate, on in ((0.0, True), (0.3, False), (1.0, False), (-1.0, True)):
+        cfg = dataclasses.replace(task.loss_cfg, matchability_gate_recall=gate)
+        t = {k: v.detach() for k, v in predator_loss(feats, batch, cfg, torch.Generator().manual_seed(1)).items()}
+        assert float(t["fine_recall"]) < 0.3            # random weights: the nearest descriptor is rarely right
+        want = t["descriptor"] + t["overlap"] + (t["matchability"] if on else 0.0)
+        assert float(t["loss"]) == pytest.approx(float(want)) and float(t["matchability_on"]) == float(on)
+        assert float(t["matchability"]) > 0             # computed and logged either way
+    assert task.loss_cfg.matchability_gate_recall == 0.3
+    # a run saved before the gate resumes with the term always on, as it trained
+    assert PredatorTask.legacy_config_values == {("loss", "matchability_gate_recall"): 0.0}

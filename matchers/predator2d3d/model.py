@@ -18,8 +18,10 @@ correspondences sampled by those scores. What the papers fix and what we chose:
   24x32 grid and the point cloud's coarsest level; its output is resized back and added to both
   coarsest maps (a residual; Predator concatenates the overlap scores and cross-attended
   features instead), and the decoders run on the updated maps;
-- chosen: the scores are two linear heads on the decoders' last features (Predator outputs them
-  as two extra channels of its last layer: the same map), read through a sigmoid;
+- chosen: the scores are two linear heads on the decoders' output descriptors (before their L2
+  normalisation), read through a sigmoid; Predator outputs them as two extra channels of its last
+  layer, a linear map of the layer before it (here the score losses also reach the descriptor
+  projection);
 - chosen: widths. ``paper``: FCGF-2D3D's paper backbones with a 256-wide, 4-head bottleneck;
   ``cpu``: its cpu backbones (240x320, 8,000 points) with a 64-wide, 4-head bottleneck
   (parameter counts checked by a test).

@@ -14,8 +14,16 @@ On the sampled ground-truth pixel-point pairs of the descriptor loss
   similar sampled counterpart (descriptors detached) is a positive, Predator's "saliency"
   label; class-balanced binary cross entropy.
 
-``loss = descriptor + overlap_weight * overlap + matchability_weight * matchability`` (Predator's
-weights are 1 for both; parameters).
+``loss = descriptor + overlap_weight * overlap + w_m * matchability``, with ``w_m =
+matchability_weight`` (1) once the descriptors are decent and 0 before. Predator's weights are 1
+for all three terms, but its trainer adds the saliency (matchability) loss only while the
+previous epoch's validation feature-match recall exceeds 0.3 ("we only add saliency loss when we
+get decent point-wise features"): early on, the matchability labels (is the nearest descriptor a
+positive) are noise, and their gradient would steer the shared backbones. Chosen: the gate reads
+the sample's own ``fine_recall`` (> ``matchability_gate_recall``, 0.3), because the CPU runs skip
+validation and a per-sample gate needs no state carried between steps or through checkpoints;
+``matchability_gate_recall = 0`` keeps the term on from the first step. The term is computed and
+logged either way, and ``matchability_on`` logs the gate.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ class PredatorLossConfig(DescriptorLossConfig):
     overlap_weight: float = 1.0
     matchability_weight: float = 1.0
     overlap_radius_m: float = 0.0375
+    matchability_gate_recall: float = 0.3   # the term counts once fine_recall exceeds this (0: always)
 
 
 def overlap_labels(img_points: np.ndarray, cloud_cam: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -96,9 +105,11 @@ def predator_loss(feats: dict, batch: dict, cfg: PredatorLossConfig, generator: 
                  + balanced_bce(feats["pcd_match"][pts][has_col], ok_col[has_col])) / 2
     else:
         match = zero
-    loss = desc + cfg.overlap_weight * overlap + cfg.matchability_weight * match
+    gate = cfg.matchability_gate_recall
+    on = gate <= 0 or float(recall) > gate
+    loss = desc + cfg.overlap_weight * overlap + (cfg.matchability_weight if on else 0.0) * match
     return {"loss": loss, "descriptor": desc, "overlap": overlap, "matchability": match, "fine_recall": recall,
-            "skipped_terms": torch.tensor(skipped)}
+            "matchability_on": torch.tensor(float(on)), "skipped_terms": torch.tensor(skipped)}
 
 
 class PredatorTask(FCGFTask):
@@ -110,6 +121,8 @@ class PredatorTask(FCGFTask):
     model_cls = PredatorNet
     matcher_cls = PredatorMatcher
     checkpoint_format = PredatorMatcher.checkpoint_format
+    # runs saved before the gate existed trained with the matchability term always on
+    legacy_config_values = {("loss", "matchability_gate_recall"): 0.0}
 
     def loss(self, feats: dict, batch: dict, generator) -> dict:
         return predator_loss(feats, batch, self.loss_cfg, generator)
