@@ -36,7 +36,8 @@ Every step is a command of its own (``i2pbench train ... --resume``, ``i2pbench 
 finished training is recognised by its ``model.pt`` (trained to ``max_steps``), evaluations
 resume from their cached predictions. ``--time-budget`` bounds the training minutes of one
 invocation; ``--parallel N`` trains up to N arms at once (give each ``threads = 1`` on a
-two-core machine); ``--arm NAME`` (repeatable) runs only the named arms. Ablation names are checked by the trainer itself (``--ablation``).
+two-core machine); ``--arm NAME`` (repeatable) runs only the named arms. Ablation names are
+checked by the trainer itself (``--ablation``).
 """
 
 from __future__ import annotations

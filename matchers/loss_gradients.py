@@ -78,7 +78,11 @@ def term_gradients(task, model, samples: int) -> tuple[list[str], dict[str, np.n
         for part, params in parts.items():
             flat = []
             for t in terms:
-                grads = torch.autograd.grad(values[t], params, retain_graph=True, allow_unused=True)
+                v = values.get(t)
+                if not (torch.is_tensor(v) and v.requires_grad):   # this sample skipped the term
+                    flat.append(torch.zeros(sum(p.numel() for p in params)))
+                    continue
+                grads = torch.autograd.grad(v, params, retain_graph=True, allow_unused=True)
                 flat.append(torch.cat([(g if g is not None else torch.zeros_like(p)).flatten()
                                        for g, p in zip(grads, params)]))
             first = flat[0]
@@ -108,7 +112,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     try:
         task, model, step = task_of_run(a.run)
-    except (FileNotFoundError, ValueError, LookupError) as exc:
+    except (FileNotFoundError, ValueError, LookupError) as exc:   # LookupError: KeyError of a bad run.json too
         ap.exit(2, f"error: {exc}\n")
     terms, grads = term_gradients(task, model, a.samples)
     print(f"{a.run}: {type(task).name} at step {step}, mean over {a.samples} train samples\n")
