@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +44,8 @@ def task_of_run(run: Path):
     cfg = meta["config"]
     task_cls = trainer_task(meta["task"])
     fields = dict(cfg.get("model", {})) | dict(cfg.get("loss", {})) | dict(cfg.get("sample", {}))
-    default = task_cls(cfg["data"], cfg["preset"], {})   # the preset's values: pass only what differs
-    base = dict(default.config().get("model", {})) | dict(default.config().get("loss", {}))
+    # the preset's values, as config() records them: pass only what differs
+    base = task_cls.preset_config(cfg["preset"]).to_dict() | asdict(task_cls.loss_config_cls())
     params = {k: v for k, v in fields.items() if base.get(k, object()) != v}
     params = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
     if cfg.get("init"):
