@@ -96,7 +96,7 @@ def bench_matchers(data: Path, models: list[str], pairs: int, threads: int, cons
         matchers.append(m)
     try:
         ds = PreparedPairs(data, split, depth_to_matcher=True)
-        card_depth = PreparedPairs(data, split).depth_to_matcher   # what a matcher without uses_query_depth gets
+        card_depth = ds.protocol.input.depth_to_matcher   # what a matcher without uses_query_depth gets
     except (OSError, ValueError) as exc:
         raise BenchMatchersError(f"--data {data}: {exc}") from None
     if len(ds) == 0:
