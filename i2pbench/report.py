@@ -110,7 +110,8 @@ def _pct(v):
 
 def write_report(results: list[tuple[Path, str | None]], out: str | Path, reported: bool = False,
                  figures: bool = True, delta_against: str | None = None, boot: int = 2000,
-                 evaluation: dict[str, str] | None = None, correspondences: bool = True) -> list[Path]:
+                 evaluation: dict[str, str] | None = None, correspondences: bool = True,
+                 comparisons: list[tuple[str, list[str]]] = ()) -> list[Path]:
     """Write the tables (and figures) for the given result folders. Returns the written paths.
 
     Folders given the same label are runs of one method (training seeds, for example): every
@@ -119,7 +120,8 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     95 % intervals, seeds resampled too) in ``table_delta.tex``. ``evaluation`` picks the evaluation
     of run folders that hold several (see :func:`run_evaluation`). ``correspondences`` draws each
     method's matches on its first pair (it reads the predictions and the image, so committed
-    results without them pass False).
+    results without them pass False). ``comparisons``: ``(against, methods)`` pairs, each written
+    as ``table_delta_<against>.tex`` (those methods minus ``against``, as ``table_delta.tex``).
     """
     out = Path(out)
     entries = [e for path, label in results for e in find_entries(path, label, evaluation)]
@@ -131,6 +133,11 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     base = {m: runs[(m, 0.0)] for m in methods if (m, 0.0) in runs}   # method -> its runs at occlusion 0
     if delta_against is not None and delta_against not in methods:
         raise ReportError(f"--delta-against {delta_against!r}: no results with that label (labels: {', '.join(methods)})")
+    for against, compared in comparisons:
+        unknown = [m for m in [against, *compared] if m not in methods]
+        if unknown:
+            raise ReportError(f"comparison against {against!r}: no results labelled {', '.join(unknown)} "
+                              f"(labels: {', '.join(methods)})")
     dagger = " ".join(
         ([r"$\dagger$: oracle (reads the ground truth)."] if any(e.oracle for e in entries) else [])
         + ([r"$\ddagger$: given the query depth (masks image patches without depth, as the reference does)."]
@@ -229,39 +236,55 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
                                          dagger))
     if delta_against is not None:
         save("table_delta.tex", delta_table(runs, methods, levels, delta_against, proto_txt, boot))
+    for against, compared in comparisons:
+        save(f"table_delta_{file_slug(against)}.tex", delta_table(runs, [against, *compared], levels, against, proto_txt,
+                                                              boot, label=f"tab:delta-{file_slug(against)}"))
     if figures:
         from .report_figures import correspondence_view, error_cdfs, occlusion_curves
 
         written.append(occlusion_curves(entries, out / "occlusion.png"))
         written.append(error_cdfs([es[0] for es in base.values()], out / "rre_rte_cdf.png"))
         for es in base.values() if correspondences else ():
-            written.append(correspondence_view(es[0], out / f"correspondences_{_slug(es[0].label)}.png"))
+            written.append(correspondence_view(es[0], out / f"correspondences_{file_slug(es[0].label)}.png"))
     return written
 
 
+def paired_deltas(runs: dict[tuple[str, float], list[Entry]], methods: list[str], levels: list[float],
+                  baseline: str, boot: int = 2000) -> dict[str, dict[float, dict]]:
+    """``{method: {level: compare(baseline, method)}}`` for every method but ``baseline`` and every
+    occlusion level both have (:func:`i2pbench.compare.compare`: paired differences over pairs,
+    bootstrap 95 % intervals, seeds resampled too)."""
+    return {m: {lv: compare([e.eval_dir for e in runs[(baseline, lv)]], [e.eval_dir for e in runs[(m, lv)]],
+                            boot=boot, labels=(baseline, m))
+                for lv in levels if (baseline, lv) in runs and (m, lv) in runs}
+            for m in methods if m != baseline}
+
+
+def delta_cell(result: dict | None, metric: str) -> tuple[str, bool]:
+    """``("+d [lo, hi]", interval excludes 0)`` in points for one compare result, ``("--", False)``
+    where the metric was not compared."""
+    d = (result or {}).get("metrics", {}).get(metric)
+    if d is None:
+        return "--", False
+    lo, hi = (100 * x for x in d["ci95"])
+    return f"{100 * d['delta']:+.1f} [{lo:+.1f}, {hi:+.1f}]", lo > 0 or hi < 0
+
+
 def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], levels: list[float],
-                baseline: str, proto_txt: str, boot: int = 2000) -> str:
+                baseline: str, proto_txt: str, boot: int = 2000, label: str = "tab:delta") -> str:
     """Each method minus ``baseline`` (IR and RR, points, mean over pairs) at every occlusion level
     both have, with the paired bootstrap 95 % interval; an interval that excludes 0 is bold."""
     lines = [r"\begin{table}[t]", r"\centering",
              rf"\caption{{Difference to {_tex_escape(baseline)} (points, mean over pairs) with 95\% bootstrap "
              rf"intervals over pairs and seeds, {_tex_escape(proto_txt)}; bold: the interval excludes 0.}}",
-             r"\label{tab:delta}", r"\begin{tabular}{ll" + "c" * len(levels) + "}", r"\toprule",
+             rf"\label{{{label}}}", r"\begin{tabular}{ll" + "c" * len(levels) + "}", r"\toprule",
              "Method & Metric & " + " & ".join(f"occl. {lv:g}" for lv in levels) + r" \\", r"\midrule"]
-    for m in (m for m in methods if m != baseline):
-        res = {lv: compare([e.eval_dir for e in runs[(baseline, lv)]], [e.eval_dir for e in runs[(m, lv)]], boot=boot,
-                           labels=(baseline, m))
-               for lv in levels if (baseline, lv) in runs and (m, lv) in runs}
+    for m, res in paired_deltas(runs, methods, levels, baseline, boot).items():
         for metric in ("ir", "rr"):
             cells = []
             for lv in levels:
-                d = res.get(lv, {}).get("metrics", {}).get(metric)
-                if d is None:
-                    cells.append("--")
-                    continue
-                lo, hi = (100 * x for x in d["ci95"])
-                text = f"{100 * d['delta']:+.1f} [{lo:+.1f}, {hi:+.1f}]"
-                cells.append(rf"\textbf{{{text}}}" if lo > 0 or hi < 0 else text)
+                text, bold = delta_cell(res.get(lv), metric)
+                cells.append(rf"\textbf{{{text}}}" if bold else text)
             lines.append(f"{_tex_escape(m)} & {metric.upper()} & " + " & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(lines) + "\n"
@@ -354,5 +377,6 @@ def _checkpoint_weights_m(ckpt: str | None) -> float | None:
     return sum(v.numel() for v in state.values() if torch.is_tensor(v) and v.is_floating_point()) / 1e6
 
 
-def _slug(text: str) -> str:
+def file_slug(text: str) -> str:
+    """``text`` as a file-name part: letters and digits kept, everything else `_`, at most 60 characters."""
     return "".join(c if c.isalnum() else "_" for c in text).strip("_")[:60]

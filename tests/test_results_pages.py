@@ -1,6 +1,7 @@
 """The committed pages are what `i2pbench results build` makes from the committed results, and
 `results add` / `results build` work on a fresh run."""
 
+import json
 import shutil
 
 import pytest
@@ -50,13 +51,28 @@ def test_add_and_build_a_page_from_a_fresh_run(tiny_synthetic, tmp_path):
     assert refused.exit_code == 2 and "--overwrite" in refused.output
     (tmp_path / "results" / "synthetic" / "page.toml").write_text(
         'title = "tiny"\nrows = ["oracle-noisy", "oracle-clean"]\nheadline = ["oracle-clean"]\n'
-        'delta_against = "oracle-clean"\n')
+        'delta_against = "oracle-clean"\n'
+        '[[compare]]\nagainst = "oracle-clean"\nrows = ["oracle-noisy"]\nnote = "noise against none"\n')
     res = runner.invoke(app, ["results", "build", "--root", str(tmp_path / "results"), "--out",
                               str(tmp_path / "reports"), "--no-figures", "--readme", str(tmp_path / "none.md")])
     assert res.exit_code == 0, res.output
     page = (tmp_path / "reports" / "synthetic" / "README.md").read_text()
     assert page.index("`oracle-noisy`") < page.index("`oracle-clean`") and "under occlusion" in page
     assert (tmp_path / "reports" / "synthetic" / "table_delta.tex").is_file()
+    # the [[compare]] section: noisy minus clean, one line per metric and the RR ratio, equal to `compare`
+    section = page.split("## Paired differences to `oracle-clean`")[1].split("## Figures")[0]
+    assert "noise against none" in section and section.count("`oracle-noisy`") == 3
+    cli = runner.invoke(app, ["compare", "--a", str(row), "--b", str(row.parent.parent / "oracle-noisy" / row.name),
+                              "--out", str(tmp_path / "cmp.json")])
+    assert cli.exit_code == 0, cli.output
+    ir = json.loads((tmp_path / "cmp.json").read_text())["metrics"]["ir"]
+    ir_line = next(line for line in section.splitlines() if "IR (points)" in line)
+    assert f"{100 * ir['delta']:+.1f} [{100 * ir['ci95'][0]:+.1f}, {100 * ir['ci95'][1]:+.1f}]" in ir_line
+    assert (tmp_path / "reports" / "synthetic" / "table_delta_oracle_clean.tex").is_file()
+    (tmp_path / "results" / "synthetic" / "page.toml").write_text(
+        'rows = ["oracle-noisy", "oracle-clean"]\n[[compare]]\nagainst = "oracle-clean"\nrows = ["oracle-x"]\n')
+    bad = runner.invoke(app, ["results", "build", "--root", str(tmp_path / "results"), "--out", str(tmp_path / "r3")])
+    assert bad.exit_code == 2 and "oracle-x not among the page's rows" in bad.output
     (tmp_path / "results" / "synthetic" / "page.toml").write_text('rows = ["oracle-gone"]\n')
     bad = runner.invoke(app, ["results", "build", "--root", str(tmp_path / "results"), "--out", str(tmp_path / "r2")])
     assert bad.exit_code == 2 and "rows without results: oracle-gone" in bad.output
