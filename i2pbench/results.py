@@ -174,8 +174,9 @@ def _page(card_dir: Path) -> dict:
     page["rows"] = rows
     for i, comp in enumerate(page.get("compare", [])):
         where = f"{path}: [[compare]] {i + 1}"
-        if not isinstance(comp, dict) or set(comp) - _COMPARE_KEYS or not {"against", "rows"} <= set(comp):
-            raise ReportError(f"{where}: needs `against` and `rows` (and may have `note`), got {comp!r}")
+        if (not isinstance(comp, dict) or set(comp) - _COMPARE_KEYS or not {"against", "rows"} <= set(comp)
+                or not isinstance(comp["rows"], list)):
+            raise ReportError(f"{where}: needs `against` and a list `rows` (and may have `note`), got {comp!r}")
         outside = [r for r in [comp["against"], *comp["rows"]] if r not in rows]
         if outside:
             raise ReportError(f"{where}: {', '.join(outside)} not among the page's rows")
@@ -247,7 +248,10 @@ def _comparison_sections(card: str, entries: dict[str, list[Entry]], comparisons
     """One section per ``[[compare]]`` of the page: each row minus ``against`` (IR and RR, points,
     paired over pairs, bootstrap 95 % interval; bold where it excludes 0) at every occlusion level,
     and RR's ratio of means (row / against) beside the published ratios a reader compares it with."""
-    runs = {(name, e.occlusion): [e] for name, es in entries.items() for e in es}
+    runs: dict[tuple[str, float], list[Entry]] = {}
+    for name, es in entries.items():
+        for e in es:
+            runs.setdefault((name, e.occlusion), []).append(e)
     lines = []
     for comp in comparisons:
         against = comp["against"]
