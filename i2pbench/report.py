@@ -110,8 +110,7 @@ def _pct(v):
 
 def write_report(results: list[tuple[Path, str | None]], out: str | Path, reported: bool = False,
                  figures: bool = True, delta_against: str | None = None, boot: int = 2000,
-                 evaluation: dict[str, str] | None = None, correspondences: bool = True,
-                 comparisons: list[tuple[str, list[str]]] = ()) -> list[Path]:
+                 evaluation: dict[str, str] | None = None, correspondences: bool = True) -> list[Path]:
     """Write the tables (and figures) for the given result folders. Returns the written paths.
 
     Folders given the same label are runs of one method (training seeds, for example): every
@@ -120,8 +119,7 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     95 % intervals, seeds resampled too) in ``table_delta.tex``. ``evaluation`` picks the evaluation
     of run folders that hold several (see :func:`run_evaluation`). ``correspondences`` draws each
     method's matches on its first pair (it reads the predictions and the image, so committed
-    results without them pass False). ``comparisons``: ``(against, methods)`` pairs, each written
-    as ``table_delta_<against>.tex`` (those methods minus ``against``, as ``table_delta.tex``).
+    results without them pass False).
     """
     out = Path(out)
     entries = [e for path, label in results for e in find_entries(path, label, evaluation)]
@@ -133,11 +131,6 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
     base = {m: runs[(m, 0.0)] for m in methods if (m, 0.0) in runs}   # method -> its runs at occlusion 0
     if delta_against is not None and delta_against not in methods:
         raise ReportError(f"--delta-against {delta_against!r}: no results with that label (labels: {', '.join(methods)})")
-    for against, compared in comparisons:
-        unknown = [m for m in [against, *compared] if m not in methods]
-        if unknown:
-            raise ReportError(f"comparison against {against!r}: no results labelled {', '.join(unknown)} "
-                              f"(labels: {', '.join(methods)})")
     dagger = " ".join(
         ([r"$\dagger$: oracle (reads the ground truth)."] if any(e.oracle for e in entries) else [])
         + ([r"$\ddagger$: given the query depth (masks image patches without depth, as the reference does)."]
@@ -236,9 +229,6 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
                                          dagger))
     if delta_against is not None:
         save("table_delta.tex", delta_table(runs, methods, levels, delta_against, proto_txt, boot))
-    for against, compared in comparisons:
-        save(f"table_delta_{file_slug(against)}.tex", delta_table(runs, [against, *compared], levels, against, proto_txt,
-                                                              boot, label=f"tab:delta-{file_slug(against)}"))
     if figures:
         from .report_figures import correspondence_view, error_cdfs, occlusion_curves
 
@@ -271,15 +261,21 @@ def delta_cell(result: dict | None, metric: str) -> tuple[str, bool]:
 
 
 def delta_table(runs: dict[tuple[str, float], list[Entry]], methods: list[str], levels: list[float],
-                baseline: str, proto_txt: str, boot: int = 2000, label: str = "tab:delta") -> str:
+                baseline: str, proto_txt: str, boot: int = 2000) -> str:
     """Each method minus ``baseline`` (IR and RR, points, mean over pairs) at every occlusion level
     both have, with the paired bootstrap 95 % interval; an interval that excludes 0 is bold."""
+    return delta_tex(paired_deltas(runs, methods, levels, baseline, boot), levels, baseline, proto_txt)
+
+
+def delta_tex(deltas: dict[str, dict[float, dict]], levels: list[float], baseline: str, proto_txt: str,
+              label: str = "tab:delta") -> str:
+    """The LaTeX table of :func:`paired_deltas`' result (see :func:`delta_table`)."""
     lines = [r"\begin{table}[t]", r"\centering",
              rf"\caption{{Difference to {_tex_escape(baseline)} (points, mean over pairs) with 95\% bootstrap "
              rf"intervals over pairs and seeds, {_tex_escape(proto_txt)}; bold: the interval excludes 0.}}",
              rf"\label{{{label}}}", r"\begin{tabular}{ll" + "c" * len(levels) + "}", r"\toprule",
              "Method & Metric & " + " & ".join(f"occl. {lv:g}" for lv in levels) + r" \\", r"\midrule"]
-    for m, res in paired_deltas(runs, methods, levels, baseline, boot).items():
+    for m, res in deltas.items():
         for metric in ("ir", "rr"):
             cells = []
             for lv in levels:

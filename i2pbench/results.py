@@ -42,6 +42,7 @@ from .report import (
     Entry,
     ReportError,
     delta_cell,
+    delta_tex,
     file_slug,
     find_entries,
     paired_deltas,
@@ -191,7 +192,8 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
 
 
-def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[str]) -> str:
+def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[str],
+              comparisons: list[tuple[dict, dict]]) -> str:
     first = next(iter(entries.values()))[0]
     proto = first.summary["protocol"]
     levels = sorted({e.occlusion for es in entries.values() for e in es})
@@ -233,7 +235,7 @@ def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[
                 by = {e.occlusion: e for e in es}
                 rows.append([f"`{name}`"] + [_pct(by[lv].mean.get(key)) if lv in by else "--" for lv in levels])
             lines += _md_table(["row"] + [f"{lv:g}" for lv in levels], rows)
-    lines += _comparison_sections(card, entries, page.get("compare", []), levels)
+    lines += _comparison_sections(card, comparisons, levels)
     lines += ["", "## Figures and LaTeX tables", "", "![IR and RR under occlusion](occlusion.png)", "",
               "![RRE and RTE distributions](rre_rte_cdf.png)", "",
               "LaTeX (the paper's layouts): " + ", ".join(f"[`{t}`]({t})" for t in tex), "",
@@ -243,23 +245,30 @@ def _markdown(card: str, page: dict, entries: dict[str, list[Entry]], tex: list[
     return "\n".join(lines)
 
 
-def _comparison_sections(card: str, entries: dict[str, list[Entry]], comparisons: list[dict],
-                         levels: list[float]) -> list[str]:
-    """One section per ``[[compare]]`` of the page: each row minus ``against`` (IR and RR, points,
-    paired over pairs, bootstrap 95 % interval; bold where it excludes 0) at every occlusion level,
-    and RR's ratio of means (row / against) beside the published ratios a reader compares it with."""
+def _page_comparisons(page: dict, entries: dict[str, list[Entry]], levels: list[float]) -> list[tuple[dict, dict]]:
+    """``(comp, paired_deltas(...))`` for every ``[[compare]]`` of the page: each of its rows minus
+    its ``against`` at every occlusion level (IR, FMR, RR, PIR; bootstrap 95 % intervals)."""
     runs: dict[tuple[str, float], list[Entry]] = {}
     for name, es in entries.items():
         for e in es:
             runs.setdefault((name, e.occlusion), []).append(e)
+    return [(comp, paired_deltas(runs, [comp["against"], *comp["rows"]], levels, comp["against"]))
+            for comp in page.get("compare", [])]
+
+
+def _comparison_sections(card: str, comparisons: list[tuple[dict, dict]], levels: list[float]) -> list[str]:
+    """One section per ``[[compare]]`` of the page (:func:`_page_comparisons`): each row minus
+    ``against`` (IR and RR, points, paired over pairs, bootstrap 95 % interval; bold where it
+    excludes 0) at every occlusion level, and RR's ratio of means (row / against) beside the
+    published ratios a reader compares it with."""
     lines = []
-    for comp in comparisons:
+    for comp, deltas in comparisons:
         against = comp["against"]
         lines += ["", f"## Paired differences to `{against}`", ""]
         if comp.get("note"):
             lines += [comp["note"].strip(), ""]
         rows = []
-        for name, res in paired_deltas(runs, [against, *comp["rows"]], levels, against).items():
+        for name, res in deltas.items():
             for metric in ("ir", "rr"):
                 cells = [delta_cell(res.get(lv), metric) for lv in levels]
                 rows.append([f"`{name}`", f"{metric.upper()} (points)"]
@@ -317,10 +326,18 @@ def build_pages(root: Path = RESULTS_ROOT, out: Path = REPORTS_ROOT, figures: bo
         dest = Path(out) / card_dir.name
         paths = write_report([(card_dir / name, name) for name in page["rows"]], dest,
                              reported=bool(page.get("published")), figures=figures,
-                             delta_against=page.get("delta_against"), correspondences=False,
-                             comparisons=[(c["against"], list(c["rows"])) for c in page.get("compare", [])])
+                             delta_against=page.get("delta_against"), correspondences=False)
+        levels = sorted({e.occlusion for es in entries.values() for e in es})
+        comparisons = _page_comparisons(page, entries, levels)
+        proto = next(iter(entries.values()))[0].summary["protocol"]
+        for comp, deltas in comparisons:   # the LaTeX of each section, from the same bootstrap
+            slug = file_slug(comp["against"])
+            path = dest / f"table_delta_{slug}.tex"
+            atomic_write_text(path, delta_tex(deltas, levels, comp["against"],
+                                              f"protocol {proto['name']} v{proto['version']}", f"tab:delta-{slug}"))
+            paths.append(path)
         tex = sorted(p.name for p in paths if p.suffix == ".tex")
-        atomic_write_text(dest / "README.md", _markdown(card_dir.name, page, entries, tex))
+        atomic_write_text(dest / "README.md", _markdown(card_dir.name, page, entries, tex, comparisons))
         written += paths + [dest / "README.md"]
         headline += _readme_rows(card_dir.name, page, entries, link)
     index = ["# Results", "", "Generated by `i2pbench results build` from [`results/`](../results/) (do not edit). "

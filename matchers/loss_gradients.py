@@ -7,8 +7,8 @@
 trainer, data, preset and parameters, its ``checkpoint.pt`` holds the weights at the latest
 checkpoint step. For ``--samples`` of the run's train samples (the task's own sampling, seeded
 by the sample number) the probe computes every loss term the trainer reports that carries a
-gradient (each as logged, before its weight or gate in the sum), and prints, per top-level part of the model (``img_backbone``, ``pcd_backbone``,
-``bottleneck``, heads ...), the norm of each term's gradient on that part's parameters (mean over
+gradient (each as logged, before its weight or gate in the sum), and prints, per top-level part
+of the model (``img_backbone``, ``pcd_backbone``, ``bottleneck``, heads ...), the norm of each term's gradient on that part's parameters (mean over
 the samples) and the cosine between each term's gradient and the first term's. Adam rescales
 every parameter's step by its gradient's running size, so where a term's gradient is the larger
 on a shared part, that term, not its weight in the sum, decides the direction the part moves.
