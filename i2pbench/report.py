@@ -138,7 +138,7 @@ def write_report(results: list[tuple[Path, str | None]], out: str | Path, report
         + ([r"$\pm$: mean and standard deviation over runs with the same label (seeds)."]
            if any(len(v) > 1 for v in runs.values()) else []))
     written = []
-    proto_txt = f"protocol {proto['name']} v{proto['version']}"
+    proto_txt = protocol_caption(proto)
     # published rows are means over scenes: beside a mean-over-pairs headline they would mislead, unless
     # the card has one scene (then both means are the same)
     one_scene = len({s for e in entries for s in e.summary.get("per_scene", {})}) == 1
@@ -248,6 +248,12 @@ def paired_deltas(runs: dict[tuple[str, float], list[Entry]], methods: list[str]
                             boot=boot, labels=(baseline, m))
                 for lv in levels if (baseline, lv) in runs and (m, lv) in runs}
             for m in methods if m != baseline}
+
+
+def protocol_caption(proto: dict) -> str:
+    """The protocol as every table caption names it (``protocol NAME vVERSION``), from a summary's
+    ``protocol`` block."""
+    return f"protocol {proto['name']} v{proto['version']}"
 
 
 def delta_cell(result: dict | None, metric: str) -> tuple[str, bool]:

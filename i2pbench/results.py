@@ -46,6 +46,7 @@ from .report import (
     file_slug,
     find_entries,
     paired_deltas,
+    protocol_caption,
     run_evaluation,
     training_hours,
     write_report,
@@ -333,8 +334,8 @@ def build_pages(root: Path = RESULTS_ROOT, out: Path = REPORTS_ROOT, figures: bo
         for comp, deltas in comparisons:   # the LaTeX of each section, from the same bootstrap
             slug = file_slug(comp["against"])
             path = dest / f"table_delta_{slug}.tex"
-            atomic_write_text(path, delta_tex(deltas, levels, comp["against"],
-                                              f"protocol {proto['name']} v{proto['version']}", f"tab:delta-{slug}"))
+            atomic_write_text(path, delta_tex(deltas, levels, comp["against"], protocol_caption(proto),
+                                              f"tab:delta-{slug}"))
             paths.append(path)
         tex = sorted(p.name for p in paths if p.suffix == ".tex")
         atomic_write_text(dest / "README.md", _markdown(card_dir.name, page, entries, tex, comparisons))
