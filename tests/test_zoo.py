@@ -15,7 +15,9 @@ ZOO = load_zoo(REPO / "checkpoints" / "zoo.toml")
 def test_only_the_zoo_checkpoints_are_in_the_tree_and_each_is_intact():
     files = sorted(p.name for p in (REPO / "checkpoints").glob("*.pt"))
     assert files == sorted(e.file for e in ZOO.values())
-    assert 0 < len(files) <= 16
+    # the zoo travels with every clone: bound what it adds (18 files of 6-7 MB are ~112 MB)
+    assert 0 < len(files) <= 24
+    assert sum((REPO / "checkpoints" / f).stat().st_size for f in files) <= 160 * 2**20
     for e in ZOO.values():
         assert e.verified_path().is_file()                        # exists, sha256 as recorded
         assert (REPO / e.experiment.split("#")[0]).is_file(), e.experiment
