@@ -49,7 +49,7 @@ class TeaMatchConfig:
     # logged but gives no gradient (ours; 0 = no gate). An untrained teacher's subset holds ~no correct
     # candidates, RANSAC returns chance consensus starts 3-46 m off, and the Gauss-Newton solve is so
     # ill-conditioned that L_pose's gradient on the teacher reaches 1.6e3 against the matching loss's
-    # ~45: training from scratch stalls (reports/teamatch_cpu.md). A registering teacher's subsets
+    # ~45: training from scratch stalls (docs/teamatch.md, the loss). A registering teacher's subsets
     # hold 31-42 % (the 3,654-step mini teacher), so they pass. Applies to pose_grad = full with the
     # RANSAC start (the proxy and the DLT start are never gated).
     pose_min_inlier_ratio: float = 0.1
