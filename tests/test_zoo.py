@@ -15,7 +15,7 @@ ZOO = load_zoo(REPO / "checkpoints" / "zoo.toml")
 def test_only_the_zoo_checkpoints_are_in_the_tree_and_each_is_intact():
     files = sorted(p.name for p in (REPO / "checkpoints").glob("*.pt"))
     assert files == sorted(e.file for e in ZOO.values())
-    # the zoo travels with every clone: bound what it adds (18 files of 6-7 MB are ~112 MB)
+    # the zoo travels with every clone: bound what it adds (a shipped float16 checkpoint is 6-7 MB)
     assert 0 < len(files) <= 24
     assert sum((REPO / "checkpoints" / f).stat().st_size for f in files) <= 160 * 2**20
     for e in ZOO.values():
