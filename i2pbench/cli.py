@@ -992,6 +992,28 @@ def bench_matchers_cmd(
         _fail(str(exc))
 
 
+@bench_app.command("train")
+def bench_train_cmd(
+    data: Path = typer.Option(..., help="prepared folder whose train pairs are sampled (e.g. data/7scenes-mini)"),
+    trainer: list[str] = typer.Option(..., help="a trainable matcher (teacher, teamatch, fcgf-2d3d, ...; repeatable)"),
+    steps: int = typer.Option(10, help="timed steps per trainer (after one warm-up step)"),
+    preset: str = typer.Option("cpu", help="model preset of every trainer"),
+    param: list[str] = typer.Option([], "--param", help="model / loss / sample field key=value for every trainer"),
+    threads: int = typer.Option(1, help="torch threads"),
+    precision: str = typer.Option("fp32", help="forward arithmetic: fp32 or bf16 (as `i2pbench train --precision`)"),
+    out: Optional[Path] = typer.Option(None, help="also write the figures to this JSON file"),
+):
+    """Training-step time of several trainers on the same train pairs, trainer after trainer within
+    each step (sample, forward, loss, backward + update; random weights): what a train log's
+    time_s cannot separate from the other work on the cores."""
+    from .bench_train import BenchTrainError, bench_train
+
+    try:
+        bench_train(data, trainer, steps, threads, console, preset, _parse_params(param), out, precision)
+    except (BenchTrainError, ValueError) as exc:
+        _fail(str(exc))
+
+
 @bench_app.command("prepare")
 def bench_prepare(
     raw: Path = typer.Option(..., help="raw 7-Scenes-layout root"),

@@ -115,33 +115,14 @@ def bench_forward(preset_name: str, points: int, repeats: int, threads: int, dat
 
 def bench_train_step(preset_name: str, data: str, repeats: int, threads: int, task_name: str = "teacher",
                      precision: str = "fp32") -> dict:
-    from i2pbench.training import autocast, prepare_for_precision, to_float32, trainer_task
+    """One trainer's step, timed by the project's training benchmark (``i2pbench bench train``,
+    :func:`i2pbench.bench_train.time_trainers`); ``train_step_s`` excludes building the sample."""
+    from i2pbench.bench_train import time_trainers
 
     torch.set_num_threads(threads)
-    torch.manual_seed(0)
-    task = trainer_task(task_name)(data, preset_name)
-    task.load_state(task.prepare_state())
-    model = task.build_model()
-    prepare_for_precision(model, precision)  # as the trainer does
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    samples = [task.sample(i % task.train_size(), i) for i in range(repeats + 1)]
-    times = []
-    for i, b in enumerate(samples):
-        t0 = time.perf_counter()
-        with autocast(precision, "cpu"):
-            feats = model(*task.forward_inputs(b, "cpu"))
-        terms = task.loss(to_float32(feats), b, torch.Generator().manual_seed(i))
-        opt.zero_grad()
-        terms["loss"].backward()
-        opt.step()
-        if i:
-            times.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    task.sample(0, 0)
+    row = time_trainers(Path(data), [task_name], repeats, preset_name, precision=precision)[0]
     return {"task": task_name, "preset": preset_name, "precision": precision, "threads": threads,
-            "train_step_s": statistics.median(times),
-            "sample_build_s": time.perf_counter() - t0, "points": int(len(samples[0]["points"][0])),
-            "image": "x".join(map(str, samples[0]["image"].shape)), "repeats": repeats}
+            "train_step_s": row["compute_s"], "sample_build_s": row["sample_s"], "repeats": repeats}
 
 
 def bench_match(checkpoint: str, data: str, pairs: int, repeats: int, threads: int) -> dict:
