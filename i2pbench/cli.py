@@ -693,6 +693,8 @@ def train_cmd(
     snapshot_every: int = typer.Option(0, help="also export OUT/snapshots/model-stepNNNNNN.pt every N steps (0 = none)"),
     warmup_steps: int = typer.Option(0, help="linear learning-rate warm-up over the first N steps (0 = none, the "
                                      "reference; a resumed run keeps its own)"),
+    grad_clip: float = typer.Option(0.0, help="scale each update's gradient down to this global L2 norm (0 = none, "
+                                    "the reference; the log's grad_norm is before clipping; a resumed run keeps its own)"),
 ):
     """Train a matcher; under `torchrun` the same command runs DistributedDataParallel."""
     from .training import Trainer, TrainSettings, trainer_task
@@ -739,7 +741,7 @@ def train_cmd(
     if not (time_budget >= 0 and time_budget < float("inf")):
         _fail(f"--time-budget must be a number of minutes >= 0, got {time_budget}")
     s |= {"workers": workers, "threads": threads, "precision": precision, "time_budget_s": 60.0 * time_budget,
-          "snapshot_every": snapshot_every, "warmup_steps": warmup_steps}
+          "snapshot_every": snapshot_every, "warmup_steps": warmup_steps, "grad_clip": grad_clip}
     try:
         summary = Trainer(task, out, TrainSettings(**s)).run(resume=resume)
     except (OSError, ValueError) as exc:  # FileExistsError: a run without --resume

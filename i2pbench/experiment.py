@@ -56,7 +56,7 @@ _ARM = {"name", "trainer", "data", "preset", "seeds", "max_steps", "init", "para
         "mix"}
 # train options an arm may set under `settings` (the CLI flag is the key with - for _)
 _SETTINGS = {"lr", "batch", "precision", "threads", "workers", "val_pairs", "val_every", "checkpoint_every",
-             "warmup_steps", "epochs", "snapshot_every", "scratch"}
+             "warmup_steps", "grad_clip", "epochs", "snapshot_every", "scratch"}
 _EVAL = {"data", "occlusion", "ransac_seeds", "solver", "split"}
 _REPORT = {"delta_against", "published"}
 

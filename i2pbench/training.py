@@ -93,6 +93,7 @@ class TrainSettings:
     time_budget_s: float = 0.0          # stop (checkpoint + export) after this wall time; 0 = none
     snapshot_every: int = 0             # also export snapshots/model-stepNNNNNN.pt every N steps; 0 = none
     warmup_steps: int = 0               # linear learning-rate warm-up over the first N steps; 0 = none (reference)
+    grad_clip: float = 0.0              # scale the update's gradient down to this global L2 norm; 0 = none (reference)
 
     def __post_init__(self):
         if self.precision not in PRECISIONS:
@@ -101,6 +102,8 @@ class TrainSettings:
             raise ValueError(f"time budget must be a finite number >= 0, got {self.time_budget_s}")
         if self.warmup_steps < 0:
             raise ValueError(f"warm-up steps must be >= 0, got {self.warmup_steps}")
+        if not (self.grad_clip >= 0 and math.isfinite(self.grad_clip)):
+            raise ValueError(f"gradient clip must be a finite norm >= 0, got {self.grad_clip}")
 
 
 def warmup_factor(step: int, warmup_steps: int) -> float:
@@ -112,6 +115,13 @@ def warmup_factor(step: int, warmup_steps: int) -> float:
     up is the first remedy the curves point to. The per-epoch decay applies on top, unchanged.
     """
     return 1.0 if warmup_steps <= 0 or step >= warmup_steps else (step + 1) / warmup_steps
+
+
+def gradient_norm(model: torch.nn.Module) -> float:
+    """Global L2 norm of the model's gradients (inf / nan when one is not finite), logged every step
+    as ``grad_norm`` before any clipping: a loss term whose gradient explodes shows here first."""
+    norms = [p.grad.detach().norm(2, dtype=torch.float64) for p in model.parameters() if p.grad is not None]
+    return float(torch.stack(norms).norm(2)) if norms else 0.0
 
 
 PRECISIONS = ("fp32", "bf16")
@@ -367,9 +377,12 @@ class Trainer:
                 step = items[0][0]
                 epoch = step // spe
                 terms_sum, bad = self._accumulate(items, model, net, opt, per_rank)
-                grads_ok = all(bool(torch.isfinite(p.grad).all()) for p in model.parameters() if p.grad is not None)
+                grad_norm = gradient_norm(model)
+                grads_ok = math.isfinite(grad_norm)
                 factor = warmup_factor(step, self.s.warmup_steps)
                 if grads_ok:
+                    if self.s.grad_clip:
+                        torch.nn.utils.clip_grad_norm_(model.parameters(), self.s.grad_clip)
                     self._optimizer_step(opt, factor)
                 else:
                     summary["skipped_updates"] += 1
@@ -379,7 +392,8 @@ class Trainer:
                 summary["skipped_samples"] += int(round(float(vec[-1]) * self.world))
                 row = {"step": step + 1, "epoch": epoch, "lr": opt.param_groups[0]["lr"] * factor}
                 row |= {k: float(v) for k, v in zip(keys, vec[:-1])}
-                row |= {"bad_samples": int(round(float(vec[-1]) * self.world)), "update_skipped": int(not grads_ok),
+                row |= {"grad_norm": grad_norm, "bad_samples": int(round(float(vec[-1]) * self.world)),
+                        "update_skipped": int(not grads_ok),
                         "time_s": round(time.perf_counter() - t_last, 4)}
                 t_last = time.perf_counter()
                 if self.rank == 0:

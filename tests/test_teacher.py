@@ -431,6 +431,32 @@ def test_warmup_ramps_the_learning_rate_and_is_kept_on_resume(tiny_synthetic, tm
     assert bad.returncode == 2 and "--warmup-steps" in bad.stdout
 
 
+def test_gradient_norm_is_logged_and_the_opt_in_clip_scales_the_update(tiny_synthetic, tmp_path):
+    from i2pbench.training import read_log
+
+    data = tiny_synthetic[0] / "out"
+    runs, logs = {}, {}
+    for name, extra in (("plain", ()), ("clip", ("--grad-clip", "1e-3")), ("loose", ("--grad-clip", "1e12"))):
+        r = _train(data, tmp_path / name, "--max-steps", "2", *extra)
+        assert r.returncode == 0, r.stdout + r.stderr
+        runs[name] = torch.load(tmp_path / name / "model.pt", weights_only=True)["model"]
+        logs[name] = read_log(tmp_path / name / "train_log.csv")
+    norms = [row["grad_norm"] for row in logs["plain"]]
+    assert all(np.isfinite(n) and n > 1e-3 for n in norms)
+    # the logged norm is the one before clipping: the first gradient is the same in every run
+    assert logs["clip"][0]["grad_norm"] == pytest.approx(norms[0], rel=1e-6)
+    same = lambda a, b: all(torch.equal(a[k], b[k]) for k in a)  # noqa: E731
+    # a clip above every norm scales nothing (the run is the plain one, bit for bit); a clip below
+    # them rescales both gradients to one norm, which Adam's second update sees (its first is
+    # scale-free), so the weights part
+    assert same(runs["loose"], runs["plain"])
+    assert not same(runs["clip"], runs["plain"])
+    s = torch.load(tmp_path / "clip" / "checkpoint.pt", weights_only=False)["settings"]
+    assert s["grad_clip"] == 1e-3
+    bad = _train(data, tmp_path / "neg", "--max-steps", "1", "--grad-clip", "-1")
+    assert bad.returncode == 2 and "gradient clip" in bad.stdout
+
+
 def test_bf16_on_a_cpu_without_bfloat16_units_warns_and_fp32_does_not():
     """An AVX2-only CPU emulates bfloat16 (16-21 s per step against 2.2-2.5 s in fp32, measured): a bf16
     run there says so; a CPU with AVX512-BF16 or AMX, fp32, a GPU, or an unknown CPU say nothing."""
