@@ -802,8 +802,10 @@ def experiment_run_cmd(
     parallel: int = typer.Option(1, help="arms trained at once (give each threads = 1 on 2 cores)"),
     dry_run: bool = typer.Option(False, help="print the commands and run nothing"),
     arm: list[str] = typer.Option([], help="only this arm: trained, evaluated and reported alone (repeatable)"),
+    train_only: bool = typer.Option(False, help="train (resumable) and stop before the evaluation and report"),
 ):
-    """Train every arm and seed of an experiment (resumable), evaluate, and report (runs/<name>/)."""
+    """Train every arm and seed of an experiment (resumable), evaluate, and report (runs/<name>/).
+    A SIGTERM or Ctrl-C stops every training at the end of its step (saved); the same command continues."""
     import subprocess
 
     from .experiment import ExperimentError, load_experiment, run_experiment, select_arms
@@ -812,8 +814,8 @@ def experiment_run_cmd(
         _fail("--parallel must be >= 1 and --time-budget a number of minutes >= 0")
     try:
         exp = select_arms(load_experiment(file), arm)
-        finished = run_experiment(exp, time_budget, parallel, dry_run, echo=lambda t: console.print(escape(t),
-                                                                                                    soft_wrap=True))
+        finished = run_experiment(exp, time_budget, parallel, dry_run, echo=lambda t: console.print(escape(t), soft_wrap=True),
+                                  train_only=train_only)
     except ExperimentError as exc:
         _fail(str(exc))
     except subprocess.CalledProcessError as exc:

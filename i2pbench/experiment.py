@@ -42,7 +42,9 @@ checked by the trainer itself (``--ablation``).
 
 from __future__ import annotations
 
+import contextlib
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -282,11 +284,43 @@ def select_arms(exp: Experiment, names: list[str]) -> Experiment:
     return replace(exp, arms=chosen, report=report)
 
 
+# exit codes of an ``i2pbench train`` stopped by SIGINT / SIGTERM at the end of a step (128 + signal;
+# negative: killed by it before the handler ran): saved, not failed
+_STOPPED = {130, 143, -signal.SIGINT, -signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def _forward_stop_signals(running: list, box: dict):
+    """While training: a SIGTERM / SIGINT to this process is passed on as one SIGTERM to every
+    running training (each saves the step it reached and exits) and recorded in ``box``. The
+    trainings run in their own sessions, so a terminal's Ctrl-C reaches them only this way,
+    once (a second signal would stop a training at once, mid-step)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        box["signal"] = signal.Signals(signum).name
+        for proc, _, _ in running:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
+
+
 def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int = 1, dry_run: bool = False,
-                   echo=print) -> bool:
+                   echo=print, train_only: bool = False) -> bool:
     """Train every arm and seed (up to ``parallel`` at once, an arm after the arm it starts from),
-    then evaluate and report. Returns True when everything is done, False when the time budget
-    ran out first (run the same command again to continue)."""
+    then evaluate and report (``train_only``: stop after training). Returns True when everything
+    is done, False when the time budget ran out or a stop signal came first (every training saved
+    the step it reached: run the same command again to continue)."""
     deadline = time.monotonic() + 60.0 * time_budget_min if time_budget_min > 0 else None
     jobs = [(a, s) for a in exp.arms for s in a.seeds]
 
@@ -304,7 +338,7 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
     if dry_run:
         for a, s in jobs:
             echo(shlex.join(train_command(exp, a, s)))
-        for card in eval_cards(exp):
+        for card in [] if train_only else eval_cards(exp):
             for a, s in jobs:
                 echo(shlex.join(eval_command(exp, a, s, card)))
             echo(shlex.join(report_command(exp, card)))
@@ -312,34 +346,46 @@ def run_experiment(exp: Experiment, time_budget_min: float = 0.0, parallel: int 
     running: list[tuple[subprocess.Popen, Arm, int]] = []
     pending = [(a, s) for a, s in jobs if (a.name, s) not in finished]
     out_of_time = False
-    while pending or running:
-        for proc, a, s in list(running):
-            if proc.poll() is not None:
-                running.remove((proc, a, s))
-                if proc.returncode != 0:
-                    raise ExperimentError(f"training {a.name} seed {s} failed (exit {proc.returncode}); "
-                                          f"see {a.run_dir(exp.root, s)}")
-                if done(a, s):
-                    finished.add((a.name, s))
-                else:
-                    out_of_time = True   # stopped by its time budget: leave the rest for the next call
-        left = None if deadline is None else (deadline - time.monotonic()) / 60.0
-        if out_of_time or (left is not None and left < 0.5):
-            out_of_time = True
-            if not running:
-                break
-        else:
-            for a, s in [j for j in pending if ready(*j)][:max(0, parallel - len(running))]:
-                cmd = train_command(exp, a, s, left or 0.0)
-                echo(shlex.join(cmd))
-                running.append((subprocess.Popen(cmd), a, s))
-                pending.remove((a, s))
-            if not running and pending:   # nothing can start: an arm waits on one that cannot finish
-                raise ExperimentError(f"{exp.source}: arms {[a.name for a, _ in pending]} wait on unfinished arms")
-        time.sleep(1.0)
+    stop: dict = {"signal": None}
+    with _forward_stop_signals(running, stop):
+        while pending or running:
+            for proc, a, s in list(running):
+                if proc.poll() is not None:
+                    running.remove((proc, a, s))
+                    if proc.returncode in _STOPPED:
+                        stop["signal"] = stop["signal"] or f"exit {proc.returncode}"
+                    elif proc.returncode != 0:
+                        raise ExperimentError(f"training {a.name} seed {s} failed (exit {proc.returncode}); "
+                                              f"see {a.run_dir(exp.root, s)}")
+                    elif done(a, s):
+                        finished.add((a.name, s))
+                    else:
+                        out_of_time = True   # stopped by its time budget: leave the rest for the next call
+            left = None if deadline is None else (deadline - time.monotonic()) / 60.0
+            if stop["signal"] or out_of_time or (left is not None and left < 0.5):
+                out_of_time = out_of_time or not stop["signal"]
+                if not running:
+                    break
+            else:
+                for a, s in [j for j in pending if ready(*j)][:max(0, parallel - len(running))]:
+                    cmd = train_command(exp, a, s, left or 0.0)
+                    echo(shlex.join(cmd))
+                    # its own session: a terminal's Ctrl-C reaches it once, through this process
+                    running.append((subprocess.Popen(cmd, start_new_session=True), a, s))
+                    pending.remove((a, s))
+                if not running and pending:   # nothing can start: an arm waits on one that cannot finish
+                    raise ExperimentError(f"{exp.source}: arms {[a.name for a, _ in pending]} wait on unfinished arms")
+            time.sleep(1.0)
+    if stop["signal"]:
+        echo(f"stopped ({stop['signal']}): every training saved the step it reached; continue with the same "
+             f"command (`i2pbench experiment run {exp.source}`)")
+        return False
     if out_of_time:
         echo(f"time budget spent; continue with the same command (`i2pbench experiment run {exp.source}`)")
         return False
+    if train_only:
+        echo(f"trained; `i2pbench experiment run {exp.source}` without --train-only evaluates and reports")
+        return True
     for card in eval_cards(exp):
         for cmd in [eval_command(exp, a, s, card) for a, s in jobs] + [report_command(exp, card)]:
             echo(shlex.join(cmd))

@@ -166,3 +166,56 @@ def test_arm_selection_runs_only_the_named_arms(tmp_path, monkeypatch):
     with pytest.raises(ExperimentError, match="starts from arm a, which is not selected"):
         select_arms(exp, ["c"])
     assert [a.name for a in select_arms(exp, ["a", "c"]).arms] == ["a", "c"]
+
+
+def _tiny_arm(data, steps: int) -> str:
+    return (f'name = "t"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "{data}"\nseeds = [1]\nmax_steps = {steps}\n'
+            'params = { max_points_train = 1500, image_hw = "120,160" }\n'
+            'settings = { workers = 0, val_pairs = 0, threads = 1, checkpoint_every = 1 }\n')
+
+
+def test_train_only_stops_before_the_evaluation(tiny_synthetic, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    f = _write(tmp_path / "t.toml", _tiny_arm(tiny_synthetic[2].out, 1))
+    dry = runner.invoke(app, ["experiment", "run", str(f), "--train-only", "--dry-run"])
+    assert dry.exit_code == 0 and " train " in dry.output and " eval " not in dry.output
+    res = runner.invoke(app, ["experiment", "run", str(f), "--train-only"])
+    assert res.exit_code == 0, res.output
+    assert "without --train-only evaluates" in res.output
+    assert (tmp_path / "runs" / "t" / "a-s1" / "model.pt").is_file()
+    assert not (tmp_path / "runs" / "t" / "report").exists()
+    assert not list((tmp_path / "runs" / "t" / "a-s1").glob("eval*"))
+
+
+def test_sigterm_to_the_experiment_stops_its_trainings_saved_and_the_same_command_continues(tiny_synthetic,
+                                                                                            tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from i2pbench.experiment import trained_steps
+
+    f = _write(tmp_path / "t.toml", _tiny_arm(tiny_synthetic[2].out, 400))
+    cmd = [sys.executable, "-m", "i2pbench.cli", "experiment", "run", str(f), "--train-only"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "runs" / "t" / "a-s1" / "train_log.csv"
+    t0 = time.monotonic()
+    while not (log.is_file() and len(log.read_text().splitlines()) >= 3):
+        assert proc.poll() is None and time.monotonic() - t0 < 120, "training did not start"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)            # the experiment only, as `kill PID` does
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 3, out
+    assert "stopped (SIGTERM)" in out and "continue with the same command" in out and "failed" not in out
+    reached = trained_steps(tmp_path / "runs" / "t" / "a-s1")
+    assert 2 <= reached < 400
+    # no training is left running: the log does not grow any more
+    rows = len(log.read_text().splitlines())
+    time.sleep(2)
+    assert len(log.read_text().splitlines()) == rows == reached + 1
+    # the same command, with a budget just past the step reached, resumes and finishes
+    _write(f, _tiny_arm(tiny_synthetic[2].out, reached + 1))
+    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "--resume" in again.stdout and trained_steps(tmp_path / "runs" / "t" / "a-s1") == reached + 1
