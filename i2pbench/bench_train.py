@@ -26,10 +26,8 @@ class BenchTrainError(ValueError):
     """A trainer or option that cannot be benchmarked (the message names it)."""
 
 
-def _build(name: str, data: Path, preset: str, params: dict):
-    """(task, model, optimiser, seconds spent preparing) for trainer ``name``; refuses before any work."""
-    import torch
-
+def _task(name: str, data: Path, preset: str, params: dict):
+    """Trainer ``name``'s task on ``data`` (refuses an unknown trainer, param or folder, naming it)."""
     from .training import trainer_task
 
     try:
@@ -37,11 +35,17 @@ def _build(name: str, data: Path, preset: str, params: dict):
     except LookupError as exc:
         raise BenchTrainError(f"--trainer {name}: {exc}") from None
     try:
-        task = task_cls(data, preset, dict(params))
+        return task_cls(data, preset, dict(params))
     except (ValueError, FileNotFoundError, OSError) as exc:
         raise BenchTrainError(f"--trainer {name}: {exc}") from None
+
+
+def _build(task):
+    """(task, model, optimiser, seconds spent preparing): the task's state prepared as a fresh run does."""
+    import torch
+
     t0 = time.perf_counter()
-    task.load_state(task.prepare_state())   # e.g. neighbour-limit calibration, as a fresh run does
+    task.load_state(task.prepare_state())   # e.g. neighbour-limit calibration
     prepare_s = time.perf_counter() - t0
     model = task.build_model()
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
@@ -91,7 +95,8 @@ def time_trainers(data: Path, trainers: list[str], steps: int, preset: str = "cp
     if precision not in ("fp32", "bf16"):
         raise BenchTrainError(f"--precision must be fp32 or bf16, not {precision!r}")
     torch.manual_seed(0)
-    built = [_build(name, Path(data), preset, params or {}) for name in trainers]
+    tasks = [_task(name, Path(data), preset, params or {}) for name in trainers]   # every refusal before any work
+    built = [_build(task) for task in tasks]
     for _, model, _, _ in built:
         prepare_for_precision(model, precision)   # as the trainer does
     size = built[0][0].train_size()
