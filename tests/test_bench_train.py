@@ -9,10 +9,11 @@ def test_bench_train_times_every_phase_of_every_trainer(tiny_synthetic, tmp_path
     _, _, res = tiny_synthetic
     out = tmp_path / "bench.json"
     r = cli("bench", "train", "--data", res.out, "--trainer", "teacher", "--trainer", "fcgf-2d3d", "--steps", 2,
-            "--param", "photometric=0.5", "--out", out)
+            "--param", "photometric=0.5", "--param", "max_points_train=1500", "--param", "image_hw=120,160",
+            "--out", out)
     assert r.returncode == 0, r.stdout
     got = json.loads(out.read_text())
-    assert got["steps"] == 2 and got["params"] == {"photometric": 0.5}
+    assert got["steps"] == 2 and got["params"]["photometric"] == 0.5 and got["params"]["max_points_train"] == 1500
     assert [row["trainer"] for row in got["rows"]] == ["teacher", "fcgf-2d3d"]
     for row in got["rows"]:
         phases = [row[f"{p}_s"] for p in ("sample", "forward", "loss", "backward")]
