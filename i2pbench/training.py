@@ -381,8 +381,9 @@ class Trainer:
                 grads_ok = math.isfinite(grad_norm)
                 factor = warmup_factor(step, self.s.warmup_steps)
                 if grads_ok:
-                    if self.s.grad_clip:
-                        torch.nn.utils.clip_grad_norm_(model.parameters(), self.s.grad_clip)
+                    if self.s.grad_clip:   # with the norm just measured (clip_grad_norm_ would measure it again)
+                        torch.nn.utils.clip_grads_with_norm_(model.parameters(), self.s.grad_clip,
+                                                             torch.tensor(grad_norm))
                     self._optimizer_step(opt, factor)
                 else:
                     summary["skipped_updates"] += 1
