@@ -20,6 +20,9 @@ results_app = typer.Typer(no_args_is_help=True, help="Committed results (results
 app.add_typer(bench_app, name="bench")
 app.add_typer(experiment_app, name="experiment")
 app.add_typer(results_app, name="results")
+zoo_app = typer.Typer(no_args_is_help=True, help="Add a trained run to the model zoo (checkpoints/zoo.toml); "
+                      "`i2pbench models` lists it.")
+app.add_typer(zoo_app, name="zoo")
 console = Console()
 
 
@@ -792,6 +795,59 @@ def models_cmd(
         console.print(f"default on {card}: " + ", ".join(items), soft_wrap=True)
     if check:
         console.print(f"all {len(zoo)} files present with their recorded sha256")
+
+
+@zoo_app.command("ship")
+def zoo_ship_cmd(
+    run: Path = typer.Argument(..., help="a finished training run folder (model.pt, run.json, train_log.csv)"),
+    name: str = typer.Option(..., help="the zoo name, starting with the matcher's (file: checkpoints/NAME.pt)"),
+    experiment: Optional[str] = typer.Option(None, help="FILE#ARM that trains it again (default: inferred from "
+                                             "runs/<experiment>/<arm>-s<seed>)"),
+    note: Optional[str] = typer.Option(None, help="one line on what the model is (kept from the old entry with --replace)"),
+    default_for: list[str] = typer.Option([], help="a card on which it becomes the matcher's default (repeatable)"),
+    init_from: Optional[str] = typer.Option(None, help="the zoo model the run started from, when its recorded "
+                                            "--init path is not a zoo file or run folder"),
+    replace: bool = typer.Option(False, help="rewrite the entry of that name (its metrics are dropped: re-evaluate)"),
+    unfinished: bool = typer.Option(False, help="ship a run that stopped before its planned steps"),
+):
+    """Ship a training run as a zoo model: float16 file, sha256, steps and CPU hours of the whole
+    --init chain, the training logs, the [[model]] entry. Then evaluate it and `i2pbench zoo metrics`."""
+    from .zoo import ZooError, zoo_path
+    from .zoo_ship import ship_run
+
+    try:
+        e = ship_run(run, name, zoo_path(), experiment=experiment, note=note, replace=replace,
+                     unfinished=unfinished, default_for=list(default_for) or None, init_from=init_from)
+    except (ZooError, OSError, ValueError) as exc:
+        _fail(str(exc))
+    console.print(f"shipped {run} as {e['name']} ({e['file']}, sha256 {e['sha256'][:12]}..., {e['steps']:,} steps, "
+                  f"{e['cpu_hours']:.2f} CPU h" + (f"; started from {e['chain']}" if e["chain"] else "") + ")",
+                  soft_wrap=True)
+    cards = e["dropped_metrics"] or ["CARD"]
+    console.print("next: add the row to results/<card>/page.toml, then "
+                  + "; ".join(f"i2pbench results eval {c} --row {name}" for c in cards)
+                  + f"; i2pbench zoo metrics {name} " + " ".join(f"--card {c}" for c in cards)
+                  + "; i2pbench results build", soft_wrap=True)
+
+
+@zoo_app.command("metrics")
+def zoo_metrics_cmd(
+    name: str = typer.Argument(..., help="a zoo model"),
+    card: list[str] = typer.Option(..., help="a results/<card>/ page that has evaluated it (repeatable)"),
+    root: Path = typer.Option(Path("results"), help="results folder"),
+):
+    """Copy a zoo model's headline IR / FMR / RR / PIR on CARD (occlusion 0, from results/CARD/NAME/)
+    into its entry, after checking that the evaluation used this file."""
+    from .zoo import ZooError, zoo_path
+    from .zoo_ship import set_metrics
+
+    try:
+        metrics = set_metrics(name, list(card), zoo_path(), root)
+    except (ZooError, OSError) as exc:
+        _fail(str(exc))
+    for c in card:
+        m = metrics[c]
+        console.print(f"{name} on {c}: IR {m['ir']:.1f} / FMR {m['fmr']:.1f} / RR {m['rr']:.1f} / PIR {m['pir']:.1f}", soft_wrap=True)
 
 
 @experiment_app.command("run")

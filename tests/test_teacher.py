@@ -180,7 +180,7 @@ def test_pose_term_is_finite_and_reaches_the_features(tiny_synthetic):
 
 
 def test_shipped_checkpoint_is_half_size_and_loads_strictly(matr_fixture, tmp_path):
-    from i2pbench_matchers.matr.teacher import ship_checkpoint
+    from i2pbench.zoo_ship import ship_checkpoint
 
     sd, _, _ = matr_fixture
     src = tmp_path / "full.pt"
@@ -362,9 +362,8 @@ class _Payload:
 def test_checkpoints_are_never_unpickled(tiny_synthetic, tmp_path):
     """A checkpoint whose pickle names arbitrary callables is refused by every loader, before any
     of its code runs (eval --checkpoint, train --init, train --resume, ship)."""
-    from i2pbench_matchers.matr.teacher import ship_checkpoint
-
     from i2pbench.files import UntrustedFileError, load_torch_file
+    from i2pbench.zoo_ship import ship_checkpoint
 
     marker = tmp_path / "pwned"
     evil = tmp_path / "evil.pt"

@@ -199,30 +199,3 @@ class TeacherMatcher(Matcher):
                           fine_stride=self.fine_stride)
         return Correspondences(out["pixels_xy"], pts[out["point_indices"]], out["scores"],
                                {"patch_pairs": out["patch_pairs"], "pcd_nodes": out["pcd_nodes"]})
-
-
-def ship_checkpoint(src, dst, half: bool = True) -> dict:
-    """Write a small copy of an inference checkpoint for shipping: float16 weights (loading casts
-    them back to float32; results measured with the shipped file are those of the shipped file),
-    no training settings. Returns the written dict."""
-    ckpt = load_torch_file(src)
-    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("model"), dict):
-        raise ValueError(f"{src}: no 'model' state dict in the checkpoint; nothing to ship")
-    out = {k: ckpt[k] for k in ("format", "preset", "config", "neighbor_limits", "loss", "trained_with",
-                                "trained_steps") if k in ckpt}
-    out["model"] = {k: (v.half() if half and v.is_floating_point() else v) for k, v in ckpt["model"].items()}
-    out["shipped_from"] = {"file": str(src), "dtype": "float16" if half else "float32"}
-    torch.save(out, dst)
-    return out
-
-
-if __name__ == "__main__":  # python -m i2pbench_matchers.matr.teacher ship SRC DST
-    import sys
-
-    if len(sys.argv) != 4 or sys.argv[1] != "ship":
-        sys.exit("usage: python -m i2pbench_matchers.matr.teacher ship SRC.pt DST.pt")
-    try:
-        ship_checkpoint(sys.argv[2], sys.argv[3])
-    except (OSError, ValueError) as exc:   # a refused, truncated or missing checkpoint: one line, exit 2
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
