@@ -46,6 +46,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import math
 import os
 import signal
@@ -60,7 +61,7 @@ import numpy as np
 import torch
 
 from .console import progress_bar
-from .files import atomic_write_bytes, atomic_write_json, atomic_write_text, load_torch_file
+from .files import atomic_write_bytes, atomic_write_json, atomic_write_text, file_sha256, load_torch_file
 from .loader import stable_seed
 
 GROUP = "i2pbench.trainers"
@@ -472,10 +473,27 @@ class Trainer:
         # mismatch, a failed calibration) leaves nothing behind
         self.out.mkdir(parents=True, exist_ok=True)
         if self.rank == 0:
-            atomic_write_json(self.out / "run.json", {"task": self.task.name, "config": self.task.config(),
-                                                      "settings": asdict(self.s), "world_size": self.world,
-                                                      "state": self.task_state})
+            info = {"task": self.task.name, "config": self.task.config(), "settings": asdict(self.s),
+                    "world_size": self.world, "state": self.task_state}
+            info |= self._init_record(ckpt is None)
+            atomic_write_json(self.out / "run.json", info)
         return model, net, opt, sched, start, log_rows
+
+    def _init_record(self, fresh: bool) -> dict:
+        """``{"init_sha256": ...}`` of the checkpoint a run started from (``config.init``), hashed when
+        the run starts and carried over on resume, so the run's ancestry is checkable later (the
+        path alone may name a file replaced since); {} for a run from random weights or an older
+        run that did not record it."""
+        init = (self.task.config() or {}).get("init")
+        if not init:
+            return {}
+        if fresh:
+            return {"init_sha256": file_sha256(init)} if Path(init).is_file() else {}
+        try:
+            old = json.loads((self.out / "run.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return {}
+        return {"init_sha256": old["init_sha256"]} if isinstance(old, dict) and "init_sha256" in old else {}
 
     def _accumulate(self, items, model, net, opt, per_rank: int) -> tuple[dict[str, float], int]:
         """Forward, loss and backward of this rank's samples of one step, gradients summed;

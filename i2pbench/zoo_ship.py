@@ -9,7 +9,8 @@
 - ``steps`` and ``cpu_hours`` of the whole chain: the run's own steps and summed step wall time
   (``train_log.csv``'s ``time_s``), plus those of the model it was initialised from (``--init``),
   found as a zoo file of the same name or, for an ``arm:`` start, as that run's folder (followed
-  back to the first run of the chain);
+  back to the first run of the chain), checked against the start file's sha256 that the trainer
+  records in ``run.json`` (``init_sha256``);
 - ``experiment``: ``experiments/<experiment>.toml#<arm>-s<seed>`` when the run folder sits where
   ``i2pbench experiment run`` puts it, else what the caller gives;
 - the run's ``run.json`` and ``train_log.csv`` copied to ``checkpoints/logs/<name>.*``;
@@ -88,10 +89,13 @@ def run_cost(run_dir: Path) -> tuple[int, float]:
     return last, seconds / 3600.0
 
 
-def chain_cost(init: str | None, zoo: dict, init_from: str | None = None, _seen: tuple = ()) -> tuple[int, float, str]:
+def chain_cost(init: str | None, zoo: dict, init_from: str | None = None, init_sha: str | None = None,
+               _seen: tuple = ()) -> tuple[int, float, str]:
     """(steps, CPU hours, where from) of the model a run was initialised from; (0, 0, "") for a
-    run from random weights. ``init_from`` names the zoo model when the recorded path is neither a
-    zoo file nor a run folder (e.g. a copy elsewhere)."""
+    run from random weights. ``init_sha`` is the start file's sha256 as the run recorded it
+    (``run.json``'s ``init_sha256``; runs from before it was recorded have only the path).
+    ``init_from`` names the zoo model when the recorded path is neither a zoo file nor a run
+    folder (e.g. a copy elsewhere)."""
     if init_from:
         if init_from not in zoo:
             raise ZooError(f"--init-from {init_from}: no zoo model of that name")
@@ -103,8 +107,11 @@ def chain_cost(init: str | None, zoo: dict, init_from: str | None = None, _seen:
     by_file = {e.file: e for e in zoo.values()}
     if p.name in by_file:   # a zoo file, by name (the recorded path may be another machine's clone)
         e = by_file[p.name]
-        # the run records the path, not the content: a file there now must still be the zoo's
-        if p.is_file() and file_sha256(p) != e.sha256:
+        if init_sha and init_sha != e.sha256:
+            raise ZooError(f"the run started from {init} with sha256 {init_sha[:12]}..., not zoo model {e.name!r}'s "
+                           f"file (replaced since); name the model it started from with --init-from")
+        # without a recorded sha256, a file at the path now must still be the zoo's
+        if not init_sha and p.is_file() and file_sha256(p) != e.sha256:
             raise ZooError(f"the run started from {init}, which is not zoo model {e.name!r}'s file (replaced "
                            "since, or another copy); name the model it started from with --init-from")
         return e.steps, e.cpu_hours, e.name
@@ -112,9 +119,13 @@ def chain_cost(init: str | None, zoo: dict, init_from: str | None = None, _seen:
     if (run / "run.json").is_file() and (run / "train_log.csv").is_file():
         if run.resolve() in _seen:
             raise ZooError(f"{run}: the runs' --init chain loops")
-        cfg = _read_json(run / "run.json")["config"]
+        if init_sha and p.is_file() and file_sha256(p) != init_sha:
+            raise ZooError(f"the run started from {init}, which has changed since (trained on?); its chain "
+                           "cannot be read from that folder any more")
+        info = _read_json(run / "run.json")
         steps, hours = run_cost(run)
-        up_steps, up_hours, up = chain_cost(cfg.get("init"), zoo, None, _seen + (run.resolve(),))
+        up_steps, up_hours, up = chain_cost(info["config"].get("init"), zoo, None, info.get("init_sha256"),
+                                            _seen + (run.resolve(),))
         return steps + up_steps, hours + up_hours, f"{run}" + (f" <- {up}" if up else "")
     raise ZooError(f"the run started from {init}, which is neither a zoo file nor a run folder with "
                    "run.json and train_log.csv; name the zoo model it started from with --init-from")
@@ -135,7 +146,7 @@ def infer_experiment(run_dir: Path, experiments: Path) -> str | None:
             continue
         if exp.name == run_dir.parent.name and any(a.name == m.group(1) and int(m.group(2)) in a.seeds
                                                    for a in exp.arms):
-            return f"{experiments.name}/{path.name}#{run_dir.name}"
+            return f"{path.relative_to(experiments.parent)}#{run_dir.name}"
     return None
 
 
@@ -250,7 +261,7 @@ def ship_run(run_dir: Path, name: str, manifest: Path, *, experiment: str | None
         if taken:
             raise ZooError(f"--default-for {card}: {taken[0]} is {matcher}'s default there already; "
                            f"take it off that entry's default_for first")
-    chain_steps, chain_hours, chain = chain_cost(cfg.get("init"), zoo, init_from)
+    chain_steps, chain_hours, chain = chain_cost(cfg.get("init"), zoo, init_from, info.get("init_sha256"))
     if experiment is None:
         experiment = infer_experiment(run_dir, experiments)
         if experiment is None:

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from i2pbench.cli import app
 from i2pbench.experiment import ExperimentError, load_experiment, train_command
+from i2pbench.files import file_sha256
 
 runner = CliRunner()
 
@@ -89,11 +90,27 @@ delta_against = "teacher"
     assert {"table2_summary.tex", "table7_occlusion.tex", "table_delta.tex"} <= {p.name for p in report.iterdir()}
     run = json.loads((tmp_path / "runs" / "tiny" / "teamatch-s1" / "run.json").read_text())
     assert run["config"]["init"].endswith("runs/tiny/teacher-s1/model.pt")
-    stamp = (tmp_path / "runs" / "tiny" / "teacher-s1" / "model.pt").stat().st_mtime_ns
+    teacher_pt = tmp_path / "runs" / "tiny" / "teacher-s1" / "model.pt"
+    assert run["init_sha256"] == file_sha256(teacher_pt)       # the start's content, not only its path
+    stamp = teacher_pt.stat().st_mtime_ns
     again = runner.invoke(app, ["experiment", "run", str(f)])       # finished arms are not trained again
     assert again.exit_code == 0, again.output
     assert " train " not in again.output
-    assert (tmp_path / "runs" / "tiny" / "teacher-s1" / "model.pt").stat().st_mtime_ns == stamp
+    assert teacher_pt.stat().st_mtime_ns == stamp
+    # a longer budget resumes the TeaMatch arm: run.json is rewritten and keeps the start's sha256
+    _write(f, f.read_text().replace("max_steps = 1\n", "max_steps = 2\n"))
+    longer = runner.invoke(app, ["experiment", "run", str(f), "--arm", "teamatch", "--train-only"])
+    assert longer.exit_code == 0, longer.output
+    resumed = json.loads((tmp_path / "runs" / "tiny" / "teamatch-s1" / "run.json").read_text())
+    assert resumed["settings"]["max_steps"] == 2 and resumed["init_sha256"] == run["init_sha256"]
+    # shipped, the TeaMatch run's chain runs back through the teacher arm's folder: 2 + 2 steps
+    from i2pbench.zoo_ship import ship_run
+
+    (tmp_path / "ck").mkdir()
+    e = ship_run(tmp_path / "runs" / "tiny" / "teamatch-s1", "teamatch-tiny", tmp_path / "ck" / "zoo.toml",
+                 experiment=str(f))
+    assert e["steps"] == 4 and e["chain"].endswith(str(Path("runs") / "tiny" / "teacher-s1"))
+    assert e["cpu_hours"] > 0
 
 
 def test_a_spent_time_budget_stops_and_says_how_to_continue(tmp_path, tiny_synthetic):

@@ -23,14 +23,16 @@ def _zoo_copy(tmp_path):
     return ck / "zoo.toml"
 
 
-def _fake_run(run, steps=10, planned=10, seconds=360.0, init=None, task="teacher", protocol="7scenes-mini"):
+def _fake_run(run, steps=10, planned=10, seconds=360.0, init=None, task="teacher", protocol="7scenes-mini",
+              init_sha=None):
     """A run folder as the trainer writes it: model.pt (an export), run.json, train_log.csv."""
     run.mkdir(parents=True)
     model = {"w": torch.randn(4, 3), "b": torch.randn(4), "n": torch.tensor([3], dtype=torch.int64)}
     torch.save({"format": "i2pbench-teacher-1", "preset": "cpu", "config": {"hidden_dim": 4}, "model": model,
                 "trained_steps": steps, "data": "data/x", "train_settings": {"lr": 1e-4}}, run / "model.pt")
-    (run / "run.json").write_text(json.dumps({"config": {"preset": "cpu", "protocol": protocol, "init": init},
-                                              "settings": {"max_steps": planned, "seed": 1}, "task": task}))
+    info = {"config": {"preset": "cpu", "protocol": protocol, "init": init},
+            "settings": {"max_steps": planned, "seed": 1}, "task": task}
+    (run / "run.json").write_text(json.dumps(info | ({"init_sha256": init_sha} if init_sha else {})))
     rows = "".join(f"{i},{seconds / steps}\n" for i in range(1, steps + 1))
     (run / "train_log.csv").write_text("step,time_s\n" + rows)
     return run
@@ -130,6 +132,13 @@ def test_the_init_chain_is_followed_through_run_folders_and_zoo_files(tmp_path):
         ship_run(fourth, "teacher-lost", manifest, experiment=str(manifest))
     e = ship_run(fourth, "teacher-lost", manifest, experiment=str(manifest), init_from=base.name)
     assert e["steps"] == base.steps + 10
+    # the start's sha256 as the trainer recorded it is not the zoo file's now (replaced since): refused
+    sixth = _fake_run(tmp_path / "runs" / "f", init=f"/elsewhere/checkpoints/{base.file}", init_sha="f" * 64)
+    with pytest.raises(ZooError, match="replaced since"):
+        ship_run(sixth, "teacher-replaced", manifest, experiment=str(manifest))
+    seventh = _fake_run(tmp_path / "runs" / "g", init=str(first / "model.pt"), init_sha="f" * 64)
+    with pytest.raises(ZooError, match="has changed since"):
+        ship_run(seventh, "teacher-changed", manifest, experiment=str(manifest))
     # a file at the recorded path that is not the zoo's any more (replaced since): refused
     stale = tmp_path / "checkpoints" / base.file
     stale.write_bytes(b"not the shipped file")
