@@ -880,6 +880,31 @@ def experiment_run_cmd(
         raise typer.Exit(3)
 
 
+@experiment_app.command("ship")
+def experiment_ship_cmd(
+    file: Path = typer.Argument(..., help="experiments/*.toml"),
+    arm: list[str] = typer.Option([], help="only this arm (repeatable)"),
+    replace: bool = typer.Option(False, help="rewrite zoo entries of those names (their metrics are dropped)"),
+):
+    """Ship each finished arm's model into the zoo under the name its `ship` key gives (`i2pbench
+    zoo ship`); arms not finished here, or listed already, are said and left. Exit 3 if any is left."""
+    from .experiment import ExperimentError, load_experiment, select_arms, ship_arms
+    from .zoo import ZooError, zoo_path
+
+    try:
+        exp = select_arms(load_experiment(file), arm)
+        if not any(a.ship for a in exp.arms):
+            _fail(f"{file}: no arm names a `ship` model")
+        shipped, left = ship_arms(exp, zoo_path(), replace, echo=lambda t: console.print(escape(t), soft_wrap=True))
+    except (ExperimentError, ZooError, OSError) as exc:
+        _fail(str(exc))
+    if shipped:
+        console.print("next, for each: add its row to results/<card>/page.toml, `i2pbench results eval <card> --row NAME`, "
+                      "`i2pbench zoo metrics NAME --card <card>`, `i2pbench results build`", soft_wrap=True)
+    if left:
+        raise typer.Exit(3)
+
+
 @experiment_app.command("list")
 def experiment_list_cmd(folder: Path = typer.Option(Path("experiments"), help="folder of experiment files")):
     """The experiment files and their arms."""

@@ -18,6 +18,9 @@ how each trained model is evaluated, and the report that sets the arms side by s
     matcher = "teacher"              # the matcher that evaluates the model (default: the trainer's name)
     ablation = ""                    # a named ablation of the trainer, or "*": one arm per name the
                                      # trainer declares (its `ablations`), named <arm>-<ablation>
+    ship = "teacher-cpu-7scenes-mini-s{seed}"   # optional: the zoo name `experiment ship` gives its
+                                     # model (with {seed}: every seed's; without: the first seed's)
+    ship_note = "..."                # optional: the zoo entry's note
 
     mix = ["data/synthetic-train:2"] # more train folders drawn with `data`'s (--mix FOLDER[:WEIGHT])
 
@@ -37,12 +40,14 @@ finished training is recognised by its ``model.pt`` (trained to ``max_steps``), 
 resume from their cached predictions. ``--time-budget`` bounds the training minutes of one
 invocation; ``--parallel N`` trains up to N arms at once (give each ``threads = 1`` on a
 two-core machine); ``--arm NAME`` (repeatable) runs only the named arms. Ablation names are
-checked by the trainer itself (``--ablation``).
+checked by the trainer itself (``--ablation``). ``i2pbench experiment ship FILE`` ships every
+finished arm that names a ``ship`` model into the zoo (``i2pbench zoo ship``).
 """
 
 from __future__ import annotations
 
 import contextlib
+import re
 import shlex
 import signal
 import subprocess
@@ -55,7 +60,7 @@ import tomllib
 
 _TOP = {"name", "description", "arm", "evaluation", "report"}
 _ARM = {"name", "trainer", "data", "preset", "seeds", "max_steps", "init", "params", "settings", "matcher", "ablation",
-        "mix"}
+        "mix", "ship", "ship_note"}
 # train options an arm may set under `settings` (the CLI flag is the key with - for _)
 _SETTINGS = {"lr", "batch", "precision", "threads", "workers", "val_pairs", "val_every", "checkpoint_every",
              "warmup_steps", "grad_clip", "epochs", "snapshot_every", "scratch"}
@@ -81,9 +86,20 @@ class Arm:
     matcher: str = ""
     ablation: str = ""
     mix: list = field(default_factory=list)
+    ship: str = ""
+    ship_note: str = ""
 
     def run_dir(self, root: Path, seed: int) -> Path:
         return root / f"{self.name}-s{seed}"
+
+    def shipped_models(self) -> list[tuple[int, str]]:
+        """(seed, zoo name) of the models ``experiment ship`` ships: every seed when the name has
+        ``{seed}``, else the first seed's."""
+        if not self.ship:
+            return []
+        if "{seed}" in self.ship:
+            return [(seed, self.ship.replace("{seed}", str(seed))) for seed in self.seeds]
+        return [(self.seeds[0], self.ship)]
 
 
 @dataclass
@@ -137,6 +153,16 @@ def load_experiment(path: str | Path) -> Experiment:
         mix = row.get("mix", [])
         if not (isinstance(mix, list) and all(isinstance(m, str) and m for m in mix)):
             raise ExperimentError(f"{where}: `mix` must be a list of \"FOLDER[:WEIGHT]\" strings")
+        for key in ("ship", "ship_note"):
+            if not isinstance(row.get(key, ""), str):
+                raise ExperimentError(f"{where}: `{key}` must be a string")
+        if row.get("ship"):
+            if row.get("ablation") == "*":
+                raise ExperimentError(f"{where}: `ship` names one model; an ablation = \"*\" arm makes several")
+            probe = row["ship"].replace("{seed}", "1")
+            if not re.fullmatch(r"[a-z0-9][a-z0-9.-]*", probe) or not probe.startswith(row["trainer"] + "-"):
+                raise ExperimentError(f"{where}: `ship` {row['ship']!r} must be a zoo name (lower-case letters, "
+                                      f"digits, '.', '-') starting with the trainer's, {row['trainer']}-")
         if row.get("ablation") == "*":
             arms += _ablation_arms(where, row)
         else:
@@ -256,6 +282,41 @@ def report_command(exp: Experiment, card: tuple | None = None) -> list[str]:
     if exp.report.get("published"):
         cmd += ["--reported"]
     return cmd
+
+
+def ship_arms(exp: Experiment, manifest: Path, replace: bool = False, echo=print) -> tuple[list[str], list[str]]:
+    """Ship every finished arm's model under its ``ship`` name (``i2pbench zoo ship``); returns the
+    names shipped and the ones left (not trained here, not finished, or listed already)."""
+    from .zoo import ZooError, load_zoo
+    from .zoo_ship import ship_run
+
+    shipped, left = [], []
+    try:   # the zoo records the experiment file as the repository names it
+        source = exp.source.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        source = exp.source
+    for arm in exp.arms:
+        for seed, name in arm.shipped_models():
+            run = arm.run_dir(exp.root, seed)
+            done = trained_steps(run)
+            if done < arm.max_steps:
+                echo(f"{name}: {run} " + (f"is at step {done:,} of {arm.max_steps:,}" if done else "has no model yet")
+                     + "; not shipped")
+                left.append(name)
+                continue
+            if name in load_zoo(manifest) and not replace:
+                echo(f"{name}: listed in {manifest} already; not shipped (--replace rewrites it)")
+                left.append(name)
+                continue
+            try:
+                e = ship_run(run, name, manifest, experiment=f"{source}#{run.name}", note=arm.ship_note or None,
+                             replace=replace)
+            except ZooError as exc:
+                raise ExperimentError(f"arm {arm.name!r}: {exc}") from None
+            echo(f"{name}: shipped {run} ({e['steps']:,} steps, {e['cpu_hours']:.2f} CPU h, "
+                 f"sha256 {e['sha256'][:12]}...)")
+            shipped.append(name)
+    return shipped, left
 
 
 def select_arms(exp: Experiment, names: list[str]) -> Experiment:

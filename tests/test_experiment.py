@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 from i2pbench.cli import app
 from i2pbench.experiment import ExperimentError, load_experiment, train_command
 from i2pbench.files import file_sha256
+from i2pbench.zoo import load_zoo
 
 runner = CliRunner()
 
@@ -64,10 +65,13 @@ seeds = [1]
 max_steps = 2
 params = {{ max_points_train = 1500, image_hw = "120,160" }}
 settings = {{ workers = 0, val_pairs = 0, threads = 1 }}
+ship = "teacher-tiny"
 
 [[arm]]
 name = "teamatch"
 trainer = "teamatch"
+ship = "teamatch-tiny-s{{seed}}"
+ship_note = "TeaMatch from the tiny teacher"
 data = "{data}"
 seeds = [1]
 max_steps = 1
@@ -103,14 +107,19 @@ delta_against = "teacher"
     assert longer.exit_code == 0, longer.output
     resumed = json.loads((tmp_path / "runs" / "tiny" / "teamatch-s1" / "run.json").read_text())
     assert resumed["settings"]["max_steps"] == 2 and resumed["init_sha256"] == run["init_sha256"]
-    # shipped, the TeaMatch run's chain runs back through the teacher arm's folder: 2 + 2 steps
-    from i2pbench.zoo_ship import ship_run
-
+    # `experiment ship` ships both under their `ship` names; TeaMatch's chain runs back through the
+    # teacher arm's folder (2 + 2 steps)
     (tmp_path / "ck").mkdir()
-    e = ship_run(tmp_path / "runs" / "tiny" / "teamatch-s1", "teamatch-tiny", tmp_path / "ck" / "zoo.toml",
-                 experiment=str(f))
-    assert e["steps"] == 4 and e["chain"].endswith(str(Path("runs") / "tiny" / "teacher-s1"))
-    assert e["cpu_hours"] > 0
+    monkeypatch.setenv("I2PBENCH_ZOO", str(tmp_path / "ck" / "zoo.toml"))
+    shipped = runner.invoke(app, ["experiment", "ship", str(f)])
+    assert shipped.exit_code == 0, shipped.output
+    zoo = load_zoo(tmp_path / "ck" / "zoo.toml")
+    assert list(zoo) == ["teacher-tiny", "teamatch-tiny-s1"]
+    assert (zoo["teacher-tiny"].steps, zoo["teamatch-tiny-s1"].steps) == (2, 4)
+    assert zoo["teamatch-tiny-s1"].experiment == "tiny.toml#teamatch-s1"
+    assert zoo["teamatch-tiny-s1"].note == "TeaMatch from the tiny teacher"
+    again = runner.invoke(app, ["experiment", "ship", str(f)])   # listed already: said, left, exit 3
+    assert again.exit_code == 3 and again.output.count("listed in") == 2
 
 
 def test_a_spent_time_budget_stops_and_says_how_to_continue(tmp_path, tiny_synthetic):
@@ -236,3 +245,36 @@ def test_sigterm_to_the_experiment_stops_its_trainings_saved_and_the_same_comman
     again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stdout + again.stderr
     assert "--resume" in again.stdout and trained_steps(tmp_path / "runs" / "t" / "a-s1") == reached + 1
+
+
+def test_every_zoo_model_is_named_by_the_arm_that_trains_it():
+    """zoo.toml's `experiment = FILE#ARM-sSEED` and the arm's `ship` name point at each other, so
+    `i2pbench experiment ship FILE` makes exactly the zoo's models."""
+    zoo = load_zoo(REPO / "checkpoints" / "zoo.toml")
+    declared = {}
+    for path in sorted((REPO / "experiments").glob("*.toml")):
+        exp = load_experiment(path)
+        for arm in exp.arms:
+            for seed, name in arm.shipped_models():
+                declared[name] = f"experiments/{path.name}#{arm.name}-s{seed}"
+    for e in zoo.values():
+        assert declared.get(e.name) == e.experiment, (e.name, e.experiment, declared.get(e.name))
+
+
+@pytest.mark.parametrize("ship, why", [('"Teacher-X"', "must be a zoo name"), ('"fcgf-2d3d-x"', "starting with"),
+                                       ("3", "must be a string")])
+def test_a_bad_ship_name_is_refused_on_load(tmp_path, ship, why):
+    f = _write(tmp_path / "s.toml", f'name = "s"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\n'
+               f'seeds = [1]\nmax_steps = 5\nship = {ship}\n')
+    with pytest.raises(ExperimentError, match=why):
+        load_experiment(f)
+
+
+def test_an_arm_not_finished_here_is_said_and_left(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("I2PBENCH_ZOO", str(tmp_path / "zoo.toml"))
+    f = _write(tmp_path / "s.toml", 'name = "s"\n[[arm]]\nname = "a"\ntrainer = "teacher"\ndata = "d"\n'
+               'seeds = [1, 2]\nmax_steps = 5\nship = "teacher-s-s{seed}"\n')
+    res = runner.invoke(app, ["experiment", "ship", str(f)])
+    assert res.exit_code == 3 and "teacher-s-s1: runs/s/a-s1 has no model yet" in res.output
+    assert "teacher-s-s2" in res.output and not (tmp_path / "zoo.toml").exists()
