@@ -990,6 +990,39 @@ def results_build_cmd(
                   + ", ".join(sorted({str(p.parent) for p in written})))
 
 
+@app.command("curve")
+def curve_cmd(
+    run: Path = typer.Argument(..., help="a training run folder (snapshots/model-step*.pt from --snapshot-every, model.pt)"),
+    data: Path = typer.Option(..., help="prepared folder to evaluate every snapshot on"),
+    out: Optional[Path] = typer.Option(None, help="output folder (default RUN/curve/<data folder name>)"),
+    matcher: Optional[str] = typer.Option(None, help="the matcher that loads the snapshots (default: the run's trainer)"),
+    split: str = _SPLIT_OPT,
+    occlusion: float = typer.Option(0.0, help="one occlusion ratio"),
+    ransac_seeds: int = typer.Option(1, help="PnP repeats with shuffled input orders; RR is the mean"),
+    target_rr: Optional[float] = typer.Option(None, help="also say the first step (and its CPU hours) with RR >= this %"),
+):
+    """Registration-level learning curve: every snapshot of a training run evaluated on a benchmark
+    (predictions cached), against the CPU hours it cost; OUT/curve.csv and OUT/curve.png."""
+    from .curve import first_reaching, run_curve
+
+    _check_run_options("opencv", ransac_seeds)
+    if not 0 <= occlusion < 1:
+        _fail(f"--occlusion must be in [0, 1), got {occlusion}")
+    out = out or run / "curve" / data.name
+    try:
+        rows = run_curve(run, data, out, matcher, split, occlusion, ransac_seeds=ransac_seeds,
+                         say=lambda m: console.print(escape(m), soft_wrap=True))
+    except (OSError, ValueError, LookupError) as exc:
+        _fail(str(exc))
+    console.print(f"wrote {out / 'curve.csv'} and {out / 'curve.png'} ({len(rows)} steps)")
+    if target_rr is not None:
+        hit = first_reaching(rows, "rr", target_rr)
+        hours = lambda r: r["cpu_hours"] if r["cpu_hours"] != "" else r["own_cpu_hours"]  # noqa: E731
+        console.print(f"RR >= {target_rr:g} % first at step {hit['step']:,} ({hours(hit):.2f} CPU h)" if hit else
+                      f"RR >= {target_rr:g} % at no evaluated step (best {max(r['rr'] for r in rows):.1f} % "
+                      f"at step {max(rows, key=lambda r: r['rr'])['step']:,})", soft_wrap=True)
+
+
 @app.command("plot-training")
 def plot_training_cmd(
     run: list[str] = typer.Option(..., help="training run folder, optionally DIR:LABEL; repeatable"),
