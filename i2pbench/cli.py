@@ -775,10 +775,12 @@ def models_cmd(
         _fail(str(exc))
     if not zoo:
         _fail(f"no zoo manifest at {zoo_path()}")
-    table = Table(title=f"model zoo ({zoo_path()})")
+    # one RR column per card any model has been evaluated on, in the order the manifest first names them
+    cards = list(dict.fromkeys(card for e in zoo.values() for card, m in e.metrics.items() if "rr" in m))
+    table = Table(title=f"model zoo ({zoo_path()}); RR % on each card, -- where not evaluated")
     table.add_column("name", no_wrap=True)
-    for col in ("matcher", "trained on", "steps", "CPU h", "RR % (card)"):
-        table.add_column(col, justify="right" if col in ("steps", "CPU h") else "left")
+    for col in ("trained on", "steps", "CPU h", *cards):
+        table.add_column(col, justify="left" if col == "trained on" else "right")
     defaults: dict[str, list[str]] = {}
     for e in zoo.values():
         if check:
@@ -786,8 +788,8 @@ def models_cmd(
                 e.verified_path()
             except ZooError as exc:
                 _fail(str(exc))
-        rr = "; ".join(f"{m['rr']:.1f} ({card})" for card, m in e.metrics.items() if "rr" in m) or "--"
-        table.add_row(e.name, e.matcher, e.trained_on, f"{e.steps:,}", f"{e.cpu_hours:.2f}", rr)
+        rr = [f"{e.metrics[c]['rr']:.1f}" if "rr" in e.metrics.get(c, {}) else "--" for c in cards]
+        table.add_row(e.name, e.trained_on, f"{e.steps:,}", f"{e.cpu_hours:.2f}", *rr)
         for card in e.default_for:
             defaults.setdefault(card, []).append(f"{e.matcher} -> {e.name}")
     console.print(table)
@@ -847,7 +849,8 @@ def zoo_metrics_cmd(
         _fail(str(exc))
     for c in card:
         m = metrics[c]
-        console.print(f"{name} on {c}: IR {m['ir']:.1f} / FMR {m['fmr']:.1f} / RR {m['rr']:.1f} / PIR {m['pir']:.1f}", soft_wrap=True)
+        console.print(f"{name} on {c}: " + " / ".join(f"{k.upper()} {m[k]:.1f}" for k in ("ir", "fmr", "rr", "pir")
+                                                    if k in m), soft_wrap=True)
 
 
 @experiment_app.command("run")

@@ -320,9 +320,11 @@ def set_metrics(name: str, cards: list[str], manifest: Path, results: Path = Pat
             raise ZooError(f"{found[0]}: evaluated another file (sha256 {str(sha)[:12]}..., the zoo's is "
                            f"{e.sha256[:12]}...); re-evaluate with `i2pbench results eval {card} --row {name}`")
         mean = s.get("mean") or {}
-        if any(not isinstance(mean.get(k), (int, float)) or not math.isfinite(mean[k]) for k in _METRICS):
-            raise ZooError(f"{found[0]}: no finite mean {'/'.join(_METRICS)}")
-        metrics[card] = {k: round(100 * mean[k], 1) for k in _METRICS}
+        # PIR is a patch-level metric: a matcher without patches (the baselines) has none (null)
+        have = [k for k in _METRICS if not (k == "pir" and mean.get(k) is None)]
+        if any(not isinstance(mean.get(k), (int, float)) or not math.isfinite(mean[k]) for k in have):
+            raise ZooError(f"{found[0]}: no finite mean {'/'.join(have)}")
+        metrics[card] = {k: round(100 * mean[k], 1) for k in have}
     entry = {f: getattr(e, f) for f in ("name", "file", "sha256", "matcher", "preset", "trained_on", "steps",
                                         "cpu_hours", "experiment", "note")}
     entry |= {"metrics": metrics, "default_for": list(e.default_for)}

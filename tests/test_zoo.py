@@ -47,6 +47,14 @@ def test_manifest_metrics_are_the_committed_evaluations():
     assert checked >= 4
 
 
+@pytest.mark.parametrize("name", list(ZOO))
+def test_every_model_reports_the_generalisation_cards(name):
+    """Every shipped model states its numbers on the views no model trains beside: the kitchen's
+    frames 450-599 (7scenes-far) and synthetic-train's two test-only rooms (synthetic-unseen)."""
+    assert {"7scenes-far", "synthetic-unseen"} <= set(ZOO[name].metrics), (
+        f"`i2pbench results eval 7scenes-far --row {name}` (and synthetic-unseen), then `i2pbench zoo metrics`")
+
+
 def test_names_resolve_and_unknown_or_altered_files_are_refused(tmp_path):
     e = ZOO["teacher-cpu-7scenes-mini-q5-lr"]
     assert resolve_checkpoint(e.name, ZOO) == e.path

@@ -168,6 +168,11 @@ def test_metrics_come_from_one_evaluation_of_this_file(tmp_path):
     assert set_metrics("teacher-tiny", ["card-a"], manifest, results) == {
         "card-a": {"ir": 12.3, "fmr": 50.0, "rr": 25.0, "pir": 90.0}}
     assert load_zoo(manifest)["teacher-tiny"].metrics["card-a"]["rr"] == 25.0
+    # a matcher without patches has no PIR (null in summary.json): the entry goes without it
+    summary["mean"]["pir"] = None
+    (ev / "summary.json").write_text(json.dumps(summary))
+    assert set_metrics("teacher-tiny", ["card-a"], manifest, results) == {
+        "card-a": {"ir": 12.3, "fmr": 50.0, "rr": 25.0}}
     summary["mean"]["rr"] = float("nan")
     (ev / "summary.json").write_text(json.dumps(summary))
     with pytest.raises(ZooError, match="no finite mean"):
