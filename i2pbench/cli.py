@@ -908,6 +908,46 @@ def experiment_ship_cmd(
         raise typer.Exit(3)
 
 
+@experiment_app.command("status")
+def experiment_status_cmd(
+    file: Path = typer.Argument(..., help="experiments/*.toml"),
+    arm: list[str] = typer.Option([], help="only this arm (repeatable)"),
+):
+    """Where each arm and seed stands: steps logged of its budget, CPU hours spent, recent seconds
+    per step and the CPU hours left at that rate, resume state saved in checkpoints/in-progress/,
+    zoo model, evaluations. Reads files only."""
+    from .experiment import ExperimentError, load_experiment, select_arms
+    from .experiment_status import RECENT_STEPS, run_status
+    from .zoo import ZooError, load_zoo
+
+    try:
+        exp = select_arms(load_experiment(file), arm)
+        rows = run_status(exp, load_zoo())
+    except (ExperimentError, ZooError, OSError) as exc:
+        _fail(str(exc))
+    table = Table(title=f"{exp.name} ({file}): runs in {exp.root}/")
+    for col in ("arm", "state", "steps", "CPU h", f"s / step (last {RECENT_STEPS})", "CPU h left", "saved",
+                "zoo model", "evaluated on"):
+        table.add_column(col, justify="right" if col in ("steps", "CPU h", "CPU h left", "saved") or
+                         col.startswith("s / step") else "left")
+    for r in rows:
+        no_log = r.logged_steps == 0 and r.state == "shipped"   # shipped from another machine's run
+        table.add_row(f"{r.arm}-s{r.seed}", r.state, f"{'--' if no_log else f'{r.logged_steps:,}'} / {r.max_steps:,}",
+                      "--" if no_log else f"{r.cpu_hours:.2f}",
+                      "--" if r.s_per_step is None else f"{r.s_per_step:.2f}",
+                      "--" if r.remaining_h is None else f"{r.remaining_h:.2f}",
+                      f"{r.saved_step:,}" if r.saved_step else "--",
+                      (r.zoo_name + ("" if r.shipped else " (not yet)")) if r.zoo_name else "--",
+                      ", ".join(r.evaluated) or "--")
+    console.print(table)
+    left = [r.remaining_h for r in rows if r.state in ("training", "not started")]
+    if left:
+        known = [h for h in left if h is not None]
+        console.print(f"{len(left)} run(s) to train: {sum(known):.1f} CPU h left at their recent rates"
+                      + (f", {len(left) - len(known)} not started (no rate yet)" if len(known) < len(left) else ""),
+                      soft_wrap=True)
+
+
 @experiment_app.command("list")
 def experiment_list_cmd(folder: Path = typer.Option(Path("experiments"), help="folder of experiment files")):
     """The experiment files and their arms."""

@@ -41,7 +41,8 @@ resume from their cached predictions. ``--time-budget`` bounds the training minu
 invocation; ``--parallel N`` trains up to N arms at once (give each ``threads = 1`` on a
 two-core machine); ``--arm NAME`` (repeatable) runs only the named arms. Ablation names are
 checked by the trainer itself (``--ablation``). ``i2pbench experiment ship FILE`` ships every
-finished arm that names a ``ship`` model into the zoo (``i2pbench zoo ship``).
+finished arm that names a ``ship`` model into the zoo (``i2pbench zoo ship``); ``i2pbench experiment
+status FILE`` says where each arm stands (:mod:`i2pbench.experiment_status`).
 """
 
 from __future__ import annotations
