@@ -891,8 +891,9 @@ def experiment_ship_cmd(
 ):
     """Ship each finished arm's model into the zoo under the name its `ship` key gives (`i2pbench
     zoo ship`); arms not finished here, or listed already, are said and left. Exit 3 if any is left."""
-    from .experiment import ExperimentError, load_experiment, select_arms, ship_arms
+    from .experiment import ExperimentError, load_experiment, select_arms
     from .zoo import ZooError, zoo_path
+    from .zoo_ship import ship_arms
 
     try:
         exp = select_arms(load_experiment(file), arm)

@@ -6,7 +6,8 @@ exports); its ``model.pt`` is the last step. Each of them is predicted and evalu
 ``i2pbench eval`` (predictions cached in ``OUT/step-NNNNNN/occlusion-X.XX/``, so a rerun or a
 longer run only evaluates what is new) and one row per step is written to ``OUT/curve.csv``:
 
-    step, own_cpu_hours, cpu_hours, ir, fmr, rr, pir   (metrics in %, headline mean over scenes)
+    step, chain_steps, own_cpu_hours, cpu_hours, ir, fmr, rr, pir, model
+    (metrics in %, headline mean over scenes; model: the file evaluated)
 
 ``own_cpu_hours`` is the run's summed step time through that step (``train_log.csv``'s
 ``time_s``), ``cpu_hours`` adds the ``--init`` chain's (:func:`i2pbench.zoo_ship.chain_cost`;
@@ -60,7 +61,7 @@ def run_curve(run: Path, data: Path, out: Path, matcher: str | None = None, spli
     """Evaluate every snapshot of ``run`` on ``data``; write ``OUT/curve.csv`` and ``OUT/curve.png``;
     return the rows (see the module docstring)."""
     from .evaluate import evaluate
-    from .predict import predict
+    from .predict import RunConfigMismatch, predict
 
     run, out = Path(run), Path(out)
     if not (run / "run.json").is_file() or not (run / "train_log.csv").is_file():
@@ -81,13 +82,19 @@ def run_curve(run: Path, data: Path, out: Path, matcher: str | None = None, spli
         chain_steps, chain_hours, chain = 0, None, ""
     rows = []
     for step, model in models:
-        if step > run_logged:
-            raise ValueError(f"{model}: step {step} is past the last logged step {run_logged} of {run / 'train_log.csv'}")
-        run_dir = predict(data, matcher, out / f"step-{step:06d}" / f"occlusion-{occlusion:.2f}", split=split,
-                          occlusion=occlusion, checkpoint=str(model), show_progress=False)
+        if step > run_logged or step not in own:
+            raise ValueError(f"{model}: step {step} has no row in {run / 'train_log.csv'} (last logged step "
+                             f"{run_logged}), so its CPU hours are unknown")
+        step_dir = out / f"step-{step:06d}" / f"occlusion-{occlusion:.2f}"
+        try:
+            run_dir = predict(data, matcher, step_dir, split=split, occlusion=occlusion, checkpoint=str(model),
+                              show_progress=False)
+        except RunConfigMismatch:   # e.g. the run was trained again into the same folder since
+            raise ValueError(f"{step_dir} holds predictions of another model or setting than {model}; "
+                             f"delete {out} (or pass another --out) to evaluate the snapshots afresh") from None
         ev = evaluate(run_dir, solver=solver, ransac_seeds=ransac_seeds, show_progress=False)
         mean = json.loads((ev / "summary.json").read_text(encoding="utf-8"))["mean"]
-        hours = own.get(step, 0.0)
+        hours = own[step]
         row = {"step": step, "chain_steps": chain_steps, "own_cpu_hours": round(hours, 3),
                "cpu_hours": round(hours + chain_hours, 3) if chain_hours is not None else "",
                **{k: round(100 * mean[k], 1) for k in METRICS}, "model": str(model)}

@@ -41,7 +41,8 @@ resume from their cached predictions. ``--time-budget`` bounds the training minu
 invocation; ``--parallel N`` trains up to N arms at once (give each ``threads = 1`` on a
 two-core machine); ``--arm NAME`` (repeatable) runs only the named arms. Ablation names are
 checked by the trainer itself (``--ablation``). ``i2pbench experiment ship FILE`` ships every
-finished arm that names a ``ship`` model into the zoo (``i2pbench zoo ship``); ``i2pbench experiment
+finished arm that names a ``ship`` model into the zoo (``i2pbench zoo ship``,
+:func:`i2pbench.zoo_ship.ship_arms`); ``i2pbench experiment
 status FILE`` says where each arm stands (:mod:`i2pbench.experiment_status`).
 """
 
@@ -283,41 +284,6 @@ def report_command(exp: Experiment, card: tuple | None = None) -> list[str]:
     if exp.report.get("published"):
         cmd += ["--reported"]
     return cmd
-
-
-def ship_arms(exp: Experiment, manifest: Path, replace: bool = False, echo=print) -> tuple[list[str], list[str]]:
-    """Ship every finished arm's model under its ``ship`` name (``i2pbench zoo ship``); returns the
-    names shipped and the ones left (not trained here, not finished, or listed already)."""
-    from .zoo import ZooError, load_zoo
-    from .zoo_ship import ship_run
-
-    shipped, left = [], []
-    try:   # the zoo records the experiment file as the repository names it
-        source = exp.source.resolve().relative_to(Path.cwd().resolve())
-    except ValueError:
-        source = exp.source
-    for arm in exp.arms:
-        for seed, name in arm.shipped_models():
-            run = arm.run_dir(exp.root, seed)
-            done = trained_steps(run)
-            if done < arm.max_steps:
-                echo(f"{name}: {run} " + (f"is at step {done:,} of {arm.max_steps:,}" if done else "has no model yet")
-                     + "; not shipped")
-                left.append(name)
-                continue
-            if name in load_zoo(manifest) and not replace:
-                echo(f"{name}: listed in {manifest} already; not shipped (--replace rewrites it)")
-                left.append(name)
-                continue
-            try:
-                e = ship_run(run, name, manifest, experiment=f"{source}#{run.name}", note=arm.ship_note or None,
-                             replace=replace)
-            except ZooError as exc:
-                raise ExperimentError(f"arm {arm.name!r}: {exc}") from None
-            echo(f"{name}: shipped {run} ({e['steps']:,} steps, {e['cpu_hours']:.2f} CPU h, "
-                 f"sha256 {e['sha256'][:12]}...)")
-            shipped.append(name)
-    return shipped, left
 
 
 def select_arms(exp: Experiment, names: list[str]) -> Experiment:

@@ -34,6 +34,7 @@ from pathlib import Path
 import tomllib
 import torch
 
+from .experiment import Experiment, ExperimentError, load_experiment, trained_steps
 from .files import atomic_write_text, file_sha256, load_torch_file
 from .zoo import ZooError, load_zoo
 
@@ -134,8 +135,6 @@ def chain_cost(init: str | None, zoo: dict, init_from: str | None = None, init_s
 def infer_experiment(run_dir: Path, experiments: Path) -> str | None:
     """``experiments/<file>.toml#<arm>-s<seed>`` for a folder ``runs/<name>/<arm>-s<seed>`` whose
     experiment file (the one with ``name = "<name>"``) has that arm; None otherwise."""
-    from .experiment import ExperimentError, load_experiment
-
     m = re.fullmatch(r"(.+)-s(\d+)", run_dir.name)
     if not m or not experiments.is_dir():
         return None
@@ -330,3 +329,35 @@ def set_metrics(name: str, cards: list[str], manifest: Path, results: Path = Pat
     entry |= {"metrics": metrics, "default_for": list(e.default_for)}
     write_entry(manifest, entry, replace=True)
     return metrics
+
+
+def ship_arms(exp: Experiment, manifest: Path, replace: bool = False, echo=print) -> tuple[list[str], list[str]]:
+    """Ship every finished arm's model under its ``ship`` name (``i2pbench zoo ship``); returns the
+    names shipped and the ones left (not trained here, not finished, or listed already)."""
+    shipped, left = [], []
+    try:   # the zoo records the experiment file as the repository names it
+        source = exp.source.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        source = exp.source
+    for arm in exp.arms:
+        for seed, name in arm.shipped_models():
+            run = arm.run_dir(exp.root, seed)
+            done = trained_steps(run)
+            if done < arm.max_steps:
+                echo(f"{name}: {run} " + (f"is at step {done:,} of {arm.max_steps:,}" if done else "has no model yet")
+                     + "; not shipped")
+                left.append(name)
+                continue
+            if name in load_zoo(manifest) and not replace:
+                echo(f"{name}: listed in {manifest} already; not shipped (--replace rewrites it)")
+                left.append(name)
+                continue
+            try:
+                e = ship_run(run, name, manifest, experiment=f"{source}#{run.name}", note=arm.ship_note or None,
+                             replace=replace)
+            except ZooError as exc:
+                raise ExperimentError(f"arm {arm.name!r}: {exc}") from None
+            echo(f"{name}: shipped {run} ({e['steps']:,} steps, {e['cpu_hours']:.2f} CPU h, "
+                 f"sha256 {e['sha256'][:12]}...)")
+            shipped.append(name)
+    return shipped, left

@@ -55,6 +55,14 @@ def test_curve_rows_equal_eval_of_each_snapshot(tiny_synthetic, tmp_path):
     assert again.returncode == 0, again.stdout + again.stderr
     assert (out / "curve.csv").read_text() == before
 
+    # a snapshot replaced since (the run trained again into its folder) is not scored from the old cache
+    import shutil
+
+    shutil.copyfile(run / "model.pt", run / "snapshots" / "model-step000002.pt")
+    stale = cli("curve", run, "--data", data)
+    assert stale.returncode != 0 and "holds predictions of another model" in stale.stdout
+    assert "Traceback" not in stale.stdout
+
 
 def test_curve_refuses_a_folder_that_is_not_a_run(tiny_synthetic, tmp_path):
     res = cli("curve", tmp_path, "--data", tiny_synthetic[0] / "out")

@@ -164,14 +164,28 @@ def test_compare_and_report_refuse_to_clobber_and_fail_in_one_line(data, tmp_pat
 
 
 def test_ship_on_a_refused_checkpoint_is_one_line(tmp_path):
+    import json
+    import os
+    import shutil
     from argparse import Namespace
 
-    bad = tmp_path / "bad.pt"
-    torch.save({"model": {}, "x": Namespace(a=1)}, bad)   # a Python object: the weights-only loader refuses it
-    out = subprocess.run([sys.executable, "-m", "i2pbench_matchers.matr.teacher", "ship", str(bad),
-                          str(tmp_path / "out.pt")], capture_output=True, text=True, cwd=REPO, timeout=120)
-    assert out.returncode == 2 and out.stderr.startswith("error:") and "Traceback" not in out.stderr
-    assert "refused" in out.stderr and not (tmp_path / "out.pt").exists()
+    run = tmp_path / "run"
+    run.mkdir()
+    # a Python object inside: the weights-only loader refuses it, and nothing is shipped
+    torch.save({"model": {}, "trained_steps": 1, "x": Namespace(a=1)}, run / "model.pt")
+    (run / "run.json").write_text(json.dumps({"config": {"preset": "cpu", "protocol": "synthetic"},
+                                              "settings": {"max_steps": 1, "seed": 1}, "task": "teacher"}))
+    (run / "train_log.csv").write_text("step,time_s\n1,1.0\n")
+    (tmp_path / "checkpoints").mkdir()
+    manifest = tmp_path / "checkpoints" / "zoo.toml"
+    shutil.copyfile(REPO / "checkpoints" / "zoo.toml", manifest)
+    before = manifest.read_text()
+    out = subprocess.run([sys.executable, "-m", "i2pbench.cli", "zoo", "ship", str(run), "--name", "teacher-bad",
+                          "--experiment", "x.toml#a-s1"], capture_output=True, text=True, cwd=REPO, timeout=120,
+                         env=os.environ | {"I2PBENCH_ZOO": str(manifest), "COLUMNS": "400"})
+    assert out.returncode == 2 and out.stdout.startswith("error:") and "Traceback" not in out.stdout + out.stderr
+    assert "refused" in out.stdout and len(out.stdout.strip().splitlines()) == 1, out.stdout
+    assert manifest.read_text() == before and not (tmp_path / "checkpoints" / "teacher-bad.pt").exists()
 
 
 def test_a_refused_init_leaves_no_run_folder(tiny_synthetic, tmp_path):

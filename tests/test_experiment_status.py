@@ -63,7 +63,10 @@ def test_status_reads_steps_hours_rate_saved_state_zoo_and_evaluations(tmp_path,
     assert (fresh.state, fresh.logged_steps, fresh.s_per_step, fresh.remaining_h) == ("not started", 0, None, None)
 
     # the command prints the table and the hours left; an unknown arm is refused by name
-    res = CliRunner().invoke(app, ["experiment", "status", "st.toml"], env={"COLUMNS": "200"})
+    from i2pbench import cli
+
+    monkeypatch.setattr(cli.console, "width", 220)   # the whole table on one line per run
+    res = CliRunner().invoke(app, ["experiment", "status", "st.toml"])
     assert res.exit_code == 0, res.output
     assert "half-s1" in res.output and "300 / 1,000" in res.output and "fcgf-2d3d-st-s2 (not yet)" in res.output
     assert "2 run(s) to train: 0.4 CPU h left" in res.output and "1 not started" in res.output
