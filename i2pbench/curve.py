@@ -23,7 +23,7 @@ import re
 from pathlib import Path
 
 from .zoo import ZooError, load_zoo
-from .zoo_ship import chain_cost, run_cost
+from .zoo_ship import chain_cost, step_seconds
 
 _SNAPSHOT = re.compile(r"model-step(\d+)\.pt")
 METRICS = ("ir", "fmr", "rr", "pir")
@@ -47,12 +47,10 @@ def snapshot_models(run: Path) -> list[tuple[int, Path]]:
 
 def hours_through(run: Path) -> dict[int, float]:
     """step -> summed step time (hours) of the run's steps 1..step, from ``train_log.csv``."""
-    with (run / "train_log.csv").open(newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
     total, out = 0.0, {}
-    for r in rows:
-        total += float(r["time_s"])
-        out[int(r["step"])] = total / 3600.0
+    for step, seconds in step_seconds(run):
+        total += seconds
+        out[step] = total / 3600.0
     return out
 
 
@@ -73,7 +71,7 @@ def run_curve(run: Path, data: Path, out: Path, matcher: str | None = None, spli
         raise ValueError(f"{run}: no snapshots/model-step*.pt and no model.pt to evaluate "
                          "(train with --snapshot-every N to keep snapshots)")
     own = hours_through(run)
-    run_logged, _ = run_cost(run)
+    run_logged = max(own)
     try:
         chain_steps, chain_hours, chain = chain_cost(info["config"].get("init"), load_zoo(), None,
                                                      info.get("init_sha256"))

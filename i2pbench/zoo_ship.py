@@ -70,8 +70,9 @@ def _read_json(path: Path) -> dict:
     return data
 
 
-def run_cost(run_dir: Path) -> tuple[int, float]:
-    """(last logged step, summed step time in hours) of one run's ``train_log.csv``."""
+def step_seconds(run_dir: Path) -> list[tuple[int, float]]:
+    """(step, seconds) of every row of one run's ``train_log.csv``, checked: a missing log, no
+    step / time_s columns, an unreadable value or a non-finite / negative time is a ZooError."""
     path = run_dir / "train_log.csv"
     try:
         with path.open(newline="", encoding="utf-8") as f:
@@ -81,13 +82,18 @@ def run_cost(run_dir: Path) -> tuple[int, float]:
     if not rows or "time_s" not in rows[0] or "step" not in rows[0]:
         raise ZooError(f"{path}: no step / time_s rows")
     try:
-        seconds = sum(float(r["time_s"]) for r in rows)
-        last = int(rows[-1]["step"])
+        out = [(int(r["step"]), float(r["time_s"])) for r in rows]
     except (TypeError, ValueError) as exc:
         raise ZooError(f"{path}: unreadable step / time_s ({exc})") from None
-    if not math.isfinite(seconds) or seconds < 0:
+    if not all(math.isfinite(t) and t >= 0 for _, t in out):
         raise ZooError(f"{path}: step times do not sum to a finite number of seconds")
-    return last, seconds / 3600.0
+    return out
+
+
+def run_cost(run_dir: Path) -> tuple[int, float]:
+    """(last logged step, summed step time in hours) of one run's ``train_log.csv``."""
+    rows = step_seconds(run_dir)
+    return rows[-1][0], sum(t for _, t in rows) / 3600.0
 
 
 def chain_cost(init: str | None, zoo: dict, init_from: str | None = None, init_sha: str | None = None,
