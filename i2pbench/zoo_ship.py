@@ -348,14 +348,15 @@ def ship_arms(exp: Experiment, manifest: Path, replace: bool = False, echo=print
     for arm in exp.arms:
         for seed, name in arm.shipped_models():
             run = arm.run_dir(exp.root, seed)
+            # the zoo first: a model shipped on another machine has no run folder here
+            if name in load_zoo(manifest) and not replace:
+                echo(f"{name}: listed in {manifest} already; not shipped (--replace rewrites it)")
+                left.append(name)
+                continue
             done = trained_steps(run)
             if done < arm.max_steps:
                 echo(f"{name}: {run} " + (f"is at step {done:,} of {arm.max_steps:,}" if done else "has no model yet")
                      + "; not shipped")
-                left.append(name)
-                continue
-            if name in load_zoo(manifest) and not replace:
-                echo(f"{name}: listed in {manifest} already; not shipped (--replace rewrites it)")
                 left.append(name)
                 continue
             try:

@@ -2,6 +2,7 @@
 without retraining, stopped by their time budget; the shipped experiment files all parse."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -120,6 +121,9 @@ delta_against = "teacher"
     assert zoo["teamatch-tiny-s1"].note == "TeaMatch from the tiny teacher"
     again = runner.invoke(app, ["experiment", "ship", str(f)])   # listed already: said, left, exit 3
     assert again.exit_code == 3 and again.output.count("listed in") == 2
+    shutil.rmtree(tmp_path / "runs" / "tiny" / "teacher-s1")       # shipped from a run no longer here
+    gone = runner.invoke(app, ["experiment", "ship", str(f), "--arm", "teacher"])
+    assert gone.exit_code == 3 and "listed in" in gone.output and "no model yet" not in gone.output
 
 
 def test_a_spent_time_budget_stops_and_says_how_to_continue(tmp_path, tiny_synthetic):
