@@ -18,6 +18,7 @@ from pathlib import Path
 from .experiment import Experiment, eval_cards, trained_steps
 
 IN_PROGRESS = Path("checkpoints") / "in-progress"
+RESULTS = Path("results")   # the committed evaluations of zoo models: results/<card>/<name>/
 RECENT_STEPS = 200   # the time per step is the median of this many last logged steps
 
 
@@ -40,7 +41,8 @@ class RunStatus:
     saved_step: int          # step of the resume state in checkpoints/in-progress (0: none)
     zoo_name: str            # the arm's ship name for this seed ("" when it ships none)
     shipped: bool
-    evaluated: list[str]     # evaluation cards (data folder names) with a summary at occlusion 0
+    evaluated: list[str]     # cards with a summary at occlusion 0: the experiment's evaluation
+                             # folders, then the zoo model's committed results/<card>/<name>/
 
 
 def _log(run: Path) -> list[tuple[int, float]]:
@@ -64,7 +66,11 @@ def _saved_step(exp: Experiment, run: Path, store: Path) -> int:
     return rows[-1][0] if rows else 0
 
 
-def run_status(exp: Experiment, zoo: dict, store: Path = IN_PROGRESS) -> list[RunStatus]:
+def _has_summary(row: Path) -> bool:
+    return any((row / "occlusion-0.00").glob("eval-*/summary.json"))
+
+
+def run_status(exp: Experiment, zoo: dict, store: Path = IN_PROGRESS, results: Path = RESULTS) -> list[RunStatus]:
     """The status of every arm and seed of ``exp`` (paths relative to the working directory, as
     ``experiment run`` writes them)."""
     cards = eval_cards(exp)
@@ -86,8 +92,10 @@ def run_status(exp: Experiment, zoo: dict, store: Path = IN_PROGRESS) -> list[Ru
                          else left * per_step / 3600.0 if per_step is not None else None)
             state = ("shipped" if shipped else "finished" if finished
                      else "training" if logged else "not started")
-            evaluated = [Path(data).name for data, evals, _ in cards
-                         if any((evals / f"{arm.name}-s{seed}" / "occlusion-0.00").glob("eval-*/summary.json"))]
+            evaluated = [Path(data).name for data, evals, _ in cards if _has_summary(evals / f"{arm.name}-s{seed}")]
+            if shipped and results.is_dir():
+                evaluated += [c.name for c in sorted(results.iterdir())
+                              if c.name not in evaluated and _has_summary(c / name)]
             out.append(RunStatus(arm.name, seed, run, state, logged, arm.max_steps, hours, per_step, remaining,
                                  _saved_step(exp, run, store), name, shipped, evaluated))
     return out

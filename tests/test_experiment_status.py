@@ -51,11 +51,16 @@ def test_status_reads_steps_hours_rate_saved_state_zoo_and_evaluations(tmp_path,
     summary = root / "eval" / "done-s1" / "occlusion-0.00" / "eval-opencv-0"
     summary.mkdir(parents=True)
     (summary / "summary.json").write_text("{}")
+    for card in ("x", "y"):     # the shipped model's committed evaluations (x is the experiment's card too)
+        page = Path("results") / card / "teacher-st-done" / "occlusion-0.00" / "eval-opencv-0"
+        page.mkdir(parents=True)
+        (page / "summary.json").write_text("{}")
+    (Path("results") / "z" / "fcgf-2d3d-st-s1" / "occlusion-0.00").mkdir(parents=True)   # no summary
 
     rows = {f"{r.arm}-s{r.seed}": r for r in run_status(exp, zoo={"teacher-st-done": object()})}
     done, half, fresh = rows["done-s1"], rows["half-s1"], rows["half-s2"]
     assert (done.state, done.logged_steps, done.cpu_hours, done.remaining_h) == ("shipped", 4, 4.0, 0.0)
-    assert done.shipped and done.zoo_name == "teacher-st-done" and done.evaluated == ["x"]
+    assert done.shipped and done.zoo_name == "teacher-st-done" and done.evaluated == ["x", "y"]
     assert half.state == "training" and half.logged_steps == 300 and not half.shipped
     assert abs(half.cpu_hours - (100 * 10 + 200 * 2) / 3600) < 1e-9
     assert half.s_per_step == 2.0 and abs(half.remaining_h - 700 * 2 / 3600) < 1e-9
