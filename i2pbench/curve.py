@@ -80,7 +80,7 @@ def run_curve(run: Path, data: Path, out: Path, matcher: str | None = None, spli
         chain_steps, chain_hours, chain = 0, None, ""
     rows = []
     for step, model in models:
-        if step > run_logged or step not in own:
+        if step not in own:                      # past the log, or a step it skipped
             raise ValueError(f"{model}: step {step} has no row in {run / 'train_log.csv'} (last logged step "
                              f"{run_logged}), so its CPU hours are unknown")
         step_dir = out / f"step-{step:06d}" / f"occlusion-{occlusion:.2f}"
